@@ -37,6 +37,7 @@ BACKENDS = ('mjx', 'dmc')
 INTRINSIC_NORMS = ('squared', 'l2')
 DECAY_CLOCKS = ('env_step', 'update_step')
 INVERSE_REDUCTIONS = ('sum', 'mean')
+CONSISTENCY_REDUCTIONS = ('mean', 'sum')
 
 # Named ablations of the paper (§V.E) as (planner, contrastive) pairs.
 VARIANTS: dict[str, dict[str, object]] = {
@@ -74,6 +75,7 @@ class Config:
   intrinsic_norm: str = 'squared'  # Eq. 3 uses ||.||^2; the authors' code uses ||.||_2.
   intrinsic_decay_clock: str = 'env_step'  # E_t of Eq. 3; the code decays with the update step.
   inverse_reduction: str = 'sum'  # Eq. 2 sums squares over action dims; the code takes the mean.
+  consistency_reduction: str = 'mean'  # Eq. 7 over latent dims: 'mean' (TD-MPC/authors' code, c3 tuned for it) | 'sum'.
 
   # --- Networks (TD-MPC) ---
   latent_dim: int = 50  # Size of z.
@@ -194,6 +196,8 @@ class Config:
              self.intrinsic_decay_clock, ', '.join(DECAY_CLOCKS))
     _require(self.inverse_reduction in INVERSE_REDUCTIONS, 'inverse_reduction',
              self.inverse_reduction, ', '.join(INVERSE_REDUCTIONS))
+    _require(self.consistency_reduction in CONSISTENCY_REDUCTIONS, 'consistency_reduction',
+             self.consistency_reduction, ', '.join(CONSISTENCY_REDUCTIONS))
     if self.intrinsic is not None:
       # 'ccem' and 'values' share the score of Eq. 10 and differ only in the intrinsic reward.
       _require(not (self.planner == 'ccem' and not self.intrinsic), 'intrinsic', self.intrinsic,
