@@ -75,7 +75,7 @@ class Config:
   intrinsic_norm: str = 'squared'  # Eq. 3 uses ||.||^2; the authors' code uses ||.||_2.
   intrinsic_decay_clock: str = 'env_step'  # E_t of Eq. 3; the code decays with the update step.
   inverse_reduction: str = 'sum'  # Eq. 2 sums squares over action dims; the code takes the mean.
-  consistency_reduction: str = 'mean'  # Eq. 7 over latent dims: 'mean' (TD-MPC/authors' code, c3 tuned for it) | 'sum'.
+  consistency_reduction: str = 'mean'  # Eq. 7 over latent dims; 'mean' as TD-MPC (c3 tuned so).
 
   # --- Networks (TD-MPC) ---
   latent_dim: int = 50  # Size of z.
