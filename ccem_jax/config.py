@@ -220,6 +220,10 @@ class Config:
                self.action_repeat, 'None or an integer >= 1')
     _require(self.episode_length % self.repeat == 0, 'episode_length', self.episode_length,
              f'a multiple of the action repeat {self.repeat}')
+    _require(self.eval_every % self.episode_length == 0, 'eval_every', self.eval_every,
+             f'a multiple of episode_length ({self.episode_length})')
+    _require(self.env_steps % self.eval_every == 0, 'env_steps', self.env_steps,
+             f'a multiple of eval_every ({self.eval_every})')
     _require(self.num_elites <= self.num_samples + self.num_pi_trajs, 'num_elites',
              self.num_elites, f'<= num_samples + policy trajectories '
              f'({self.num_samples + self.num_pi_trajs})')
