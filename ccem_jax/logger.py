@@ -1,0 +1,73 @@
+"""Host-side run outputs: eval.csv, metrics.jsonl and a terminal progress line."""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import sys
+import time
+from typing import Iterable, Mapping, TextIO
+
+EVAL_COLUMNS = ('env_step', 'seed', 'return', 'wall_time')
+
+
+class RunLogger:
+  """Appends rows to `<workdir>/eval.csv` and `<workdir>/metrics.jsonl`; flushes after every write."""
+
+  def __init__(self, workdir: str, *, stream: TextIO = sys.stderr):
+    self.workdir = workdir
+    self.eval_path = os.path.join(workdir, 'eval.csv')
+    self.metrics_path = os.path.join(workdir, 'metrics.jsonl')
+    self._stream = stream
+    self._start = time.time()
+
+  def truncate_after(self, env_step: int) -> None:
+    """Drops rows written after `env_step` (by a run killed after its last checkpoint)."""
+    if os.path.exists(self.eval_path):
+      with open(self.eval_path, newline='') as f:
+        rows = [r for r in csv.DictReader(f) if int(r['env_step']) <= env_step]
+      self._write_eval(rows, mode='w')
+    if os.path.exists(self.metrics_path):
+      with open(self.metrics_path) as f:
+        lines = [l for l in f if l.strip() and json.loads(l)['env_step'] <= env_step]
+      with open(self.metrics_path, 'w') as f:
+        f.writelines(lines)
+
+  def _write_eval(self, rows: Iterable[Mapping], mode: str = 'a') -> None:
+    new = mode == 'w' or not os.path.exists(self.eval_path)
+    with open(self.eval_path, mode, newline='') as f:
+      writer = csv.DictWriter(f, fieldnames=EVAL_COLUMNS)
+      if new:
+        writer.writeheader()
+      writer.writerows(rows)
+
+  def eval_rows(self, env_step: int, seeds: Iterable[int], returns: Iterable[float],
+                wall_time: float) -> None:
+    self._write_eval([dict(env_step=env_step, seed=s, **{'return': f'{r:.4f}'},
+                           wall_time=f'{wall_time:.2f}') for s, r in zip(seeds, returns)])
+
+  def metrics_rows(self, rows: Iterable[Mapping]) -> None:
+    with open(self.metrics_path, 'a') as f:
+      for row in rows:
+        f.write(json.dumps({k: _jsonable(v) for k, v in row.items()}) + '\n')
+
+  def progress(self, env_step: int, total: int, steps_per_s: float, message: str = '') -> None:
+    """One progress line; redrawn in place on a terminal, one line per call otherwise."""
+    frac = env_step / max(total, 1)
+    eta = (total - env_step) / steps_per_s if steps_per_s > 0 else float('inf')
+    bar = '#' * int(30 * frac) + '-' * (30 - int(30 * frac))
+    eta_s = f'{int(eta // 60)}m{int(eta % 60):02d}s' if math.isfinite(eta) else '?'
+    line = (f'[{bar}] {env_step}/{total} env steps | {steps_per_s:,.0f} env steps/s | ETA {eta_s}'
+            f'{" | " + message if message else ""}')
+    if self._stream.isatty():
+      self._stream.write('\r' + line + ('\n' if env_step >= total else ''))
+    else:
+      self._stream.write(line + '\n')
+    self._stream.flush()
+
+
+def _jsonable(v):
+  if isinstance(v, float):
+    return v if math.isfinite(v) else str(v)
+  return v

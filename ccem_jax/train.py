@@ -1,0 +1,381 @@
+"""Training: pure compiled chunks of collection + learning, and the one impure host driver.
+
+`make_train(config)` returns a `Trainer` of pure functions over a `RunState` (everything one seed carries
+between chunks). Seeds are a vmap over RunState; the agent step counter is shared by all seeds and passed
+unbatched, so the seed-phase and pre-training branches stay real `lax.cond`s under that vmap.
+
+On MJX one compiled chunk is `episodes_per_chunk` episodes: a `lax.scan` over episodes of a `lax.scan` over
+agent steps (plan -> env step with rendering -> replay insert -> one update). The host acts only between
+chunks (evaluation, logging, checkpoints). On dm_control (`backend='dmc'`) a host loop calls the same jitted
+plan, replay and update functions per agent step.
+
+Schedule (TD-MPC): uniform random actions for the first `seed_steps` agent steps; at the first episode that
+starts after them, `seed_steps` updates at once; from then on one update per agent step.
+"""
+from __future__ import annotations
+
+import os
+import time
+from typing import Any, Callable, NamedTuple
+
+import chex
+import flax.struct
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ccem_jax import agent as agent_lib
+from ccem_jax import envs as envs_lib
+from ccem_jax import networks as networks_lib
+from ccem_jax import planner as planner_lib
+from ccem_jax import replay as replay_lib
+from ccem_jax.config import Config
+
+
+@flax.struct.dataclass
+class RunState:
+  """What one seed carries between agent steps and chunks."""
+  agent: Any  # agent.TrainState
+  planner: Any  # planner.PlannerState
+  env: Any  # envs.EnvState (MJX backend); None on dm_control, whose env lives on the host
+  replay: Any  # replay.ReplayState
+  key: chex.PRNGKey
+
+
+class Trainer(NamedTuple):
+  """Pure pieces of training, for one seed unless the name says `_seeds`."""
+  config: Config
+  env: Any
+  nets: networks_lib.Networks
+  agent: Any
+  planner: Any
+  eval_planner: Any
+  replay: Any
+  init: Callable[[chex.PRNGKey], RunState]
+  # (run_state, agent step, key) -> (run_state, per-step metrics): one agent step after the env stepped.
+  learn_step: Callable[..., tuple[RunState, dict]]
+  # (run_states (S, ...), start agent step) -> (run_states, metrics stacked over steps), MJX only.
+  chunk_seeds: Callable[..., tuple[RunState, dict]]
+  # (run_states, agent step) -> run_states after `seed_steps` updates (end of the seed phase).
+  pretrain: Callable[..., RunState]
+  # (params (S, ...), keys (S, 2), agent step) -> episode returns (S, eval_episodes), MJX only.
+  evaluate_seeds: Callable[..., chex.Array]
+  episodes_per_chunk: int
+
+
+def newest_frame(config: Config, obs: chex.Array) -> chex.Array:
+  """The part of an observation the replay stores: the newest RGB frame, or the whole state."""
+  return obs[..., -3:] if config.obs == 'pixels' else obs
+
+
+def _zeros_like_shapes(tree):
+  return jax.tree.map(lambda s: jnp.zeros(s.shape, s.dtype), tree)
+
+
+def make_train(config: Config) -> Trainer:
+  """Builds the environment, networks, agent, planners and replay for `config`."""
+  env = envs_lib.make_env(config.task, backend=config.backend, obs=config.obs, seed=config.seed,
+                          action_repeat=config.repeat, episode_length=config.episode_length,
+                          img_size=config.img_size)
+  nets = networks_lib.make_networks(config, env.obs_shape, env.action_dim)
+  agent = agent_lib.make_agent(config, nets)
+  planner = planner_lib.make_planner(config, nets, train=True)
+  eval_planner = planner_lib.make_planner(config, nets, train=False)
+  replay = replay_lib.make_replay(config, env.obs_shape, env.action_dim)
+  steps_per_episode = config.agent_steps_per_episode
+  episodes_per_chunk = config.eval_every // config.episode_length
+  on_mjx = config.backend == 'mjx'
+
+  def init(key):
+    key_agent, key_env, key_run = jax.random.split(key, 3)
+    env_state = env.reset(key_env) if on_mjx else None
+    return RunState(agent=agent.init(key_agent), planner=planner.init(jnp.int32(0)), env=env_state,
+                    replay=replay.init(), key=key_run)
+
+  def update(rs, key):
+    key_sample, key_update = jax.random.split(key)
+    batch = replay.sample(rs.replay, key_sample)
+    agent_state, metrics = agent.update(rs.agent, batch, key_update)
+    replay_state = replay.update_priorities(rs.replay, batch.indices, metrics['td_error'])
+    return rs.replace(agent=agent_state, replay=replay_state), metrics
+
+  def _metric_shapes():
+    rs = jax.eval_shape(init, jax.random.PRNGKey(0))
+    _, metrics = jax.eval_shape(update, rs, jax.random.PRNGKey(0))
+    return metrics
+
+  metric_shapes = _metric_shapes()
+
+  def learn_step(rs, obs_t, action_t, reward_t, obs_tp1, step, learning):
+    """Replay insert of one transition, then one update if `learning` (unbatched bool)."""
+    replay_state = replay.add(rs.replay, newest_frame(config, obs_t), action_t, reward_t,
+                              newest_frame(config, obs_tp1))
+    key, key_update = jax.random.split(rs.key)
+    env_step = ((step + 1) * config.repeat).astype(jnp.int32)
+    rs = rs.replace(replay=replay_state, key=key,
+                    agent=rs.agent.replace(env_step=env_step))
+
+    def skip(rs, key):
+      del key
+      return rs, _zeros_like_shapes(metric_shapes)
+
+    rs, metrics = jax.lax.cond(learning, update, skip, rs, key_update)
+    metrics = dict(metrics)
+    metrics['td_error'] = jnp.mean(metrics['td_error'])
+    metrics['reward'] = reward_t
+    return rs, metrics
+
+  def pretrain(rs):
+    """`seed_steps` updates on the seed-phase data (TD-MPC), for one seed."""
+    def body(rs, _):
+      key, key_update = jax.random.split(rs.key)
+      rs, _ = update(rs.replace(key=key), key_update)
+      return rs, None
+    rs, _ = jax.lax.scan(body, rs, None, length=config.seed_steps)
+    return rs
+
+  def episode(rs, ep_start):
+    """One episode of one seed on MJX, starting at agent step `ep_start` (unbatched)."""
+    key, key_reset = jax.random.split(rs.key)
+    rs = rs.replace(key=key, env=env.reset(key_reset), planner=planner.reset(rs.planner, ep_start))
+    first_learning_episode = (ep_start >= config.seed_steps) & (
+        ep_start - steps_per_episode < config.seed_steps)
+    rs = jax.lax.cond(first_learning_episode, pretrain, lambda rs: rs, rs)
+    learning = ep_start >= config.seed_steps
+
+    def step_fn(rs, t):
+      step = ep_start + t
+      key, key_plan = jax.random.split(rs.key)
+      action, planner_state = planner.plan(rs.agent.params, rs.planner, rs.env.obs, key_plan, step)
+      env_state = env.step(rs.env, action)
+      rs = rs.replace(key=key, planner=planner_state)
+      rs, metrics = learn_step(rs, rs.env.obs, action, env_state.reward, env_state.obs, step, learning)
+      metrics['planner_std'] = jnp.mean(planner_state.std)
+      return rs.replace(env=env_state), metrics
+
+    return jax.lax.scan(step_fn, rs, jnp.arange(steps_per_episode, dtype=jnp.int32))
+
+  def chunk(rs, start_step):
+    """`episodes_per_chunk` episodes of one seed; metrics stacked (episodes, steps)."""
+    starts = start_step + steps_per_episode * jnp.arange(episodes_per_chunk, dtype=jnp.int32)
+    return jax.lax.scan(episode, rs, starts)
+
+  chunk_seeds = jax.jit(jax.vmap(chunk, in_axes=(0, None)), donate_argnums=0)
+  pretrain_seeds = jax.jit(jax.vmap(pretrain), donate_argnums=0)
+
+  def evaluate_seeds(params, keys, step):
+    """Returns (S, eval_episodes) of eval returns: seeds x episodes flattened into one env batch."""
+    num_seeds = keys.shape[0]
+    n = config.eval_episodes
+    keys = jax.vmap(lambda k: jax.random.split(k, 2 * n))(keys)  # (S, 2n, 2)
+    key_reset, key_plan = keys[:, :n], keys[:, n:]
+    env_states = jax.vmap(env.reset)(key_reset.reshape(num_seeds * n, -1))
+    pstate = jax.vmap(lambda _: eval_planner.init(step))(jnp.arange(num_seeds * n))
+    pstate = jax.tree.map(lambda x: x.reshape((num_seeds, n) + x.shape[1:]), pstate)
+    plan = jax.vmap(jax.vmap(eval_planner.plan, in_axes=(None, 0, 0, 0, None)),
+                    in_axes=(0, 0, 0, 0, None))
+    unflat = lambda x: x.reshape((num_seeds, n) + x.shape[1:])
+
+    def step_fn(carry, t):
+      env_states, pstate, key_plan, ret = carry
+      keys = jax.vmap(jax.vmap(jax.random.split))(key_plan)
+      obs = unflat(env_states.obs)
+      action, pstate = plan(params, pstate, obs, keys[:, :, 0], step)
+      env_states = jax.vmap(env.step)(env_states, action.reshape((num_seeds * n,) + action.shape[2:]))
+      return (env_states, pstate, keys[:, :, 1], ret + unflat(env_states.reward)), None
+
+    init = (env_states, pstate, key_plan, jnp.zeros((num_seeds, n), jnp.float32))
+    (_, _, _, returns), _ = jax.lax.scan(step_fn, init, jnp.arange(steps_per_episode))
+    return returns
+
+  return Trainer(config=config, env=env, nets=nets, agent=agent, planner=planner,
+                 eval_planner=eval_planner, replay=replay, init=init, learn_step=learn_step,
+                 chunk_seeds=chunk_seeds, pretrain=pretrain_seeds,
+                 evaluate_seeds=jax.jit(evaluate_seeds) if on_mjx else None,
+                 episodes_per_chunk=episodes_per_chunk)
+
+
+
+# ------------------------------------------------------------------------------------------- host driver
+class DivergenceError(RuntimeError):
+  """Training produced a non-finite loss; the last good checkpoint is kept."""
+
+
+def seed_sharding(num_seeds: int):
+  """A NamedSharding that splits the leading seed axis over all devices, or None on one device."""
+  devices = jax.devices()
+  if len(devices) == 1:
+    return None
+  if num_seeds % len(devices):
+    raise ValueError(f'invalid num_seeds={num_seeds}: allowed multiples of the device count '
+                     f'({len(devices)}) when running on several devices')
+  mesh = jax.sharding.Mesh(np.array(devices), ('seeds',))
+  return jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec('seeds'))
+
+
+def init_seeds(trainer: Trainer) -> RunState:
+  """RunStates of all seeds stacked on a leading axis (sharded over devices when there are several)."""
+  config = trainer.config
+  keys = jnp.stack([jax.random.PRNGKey(config.seed + i) for i in range(config.num_seeds)])
+  sharding = seed_sharding(config.num_seeds)
+  init = jax.jit(jax.vmap(trainer.init), out_shardings=sharding)
+  return init(keys)
+
+
+def eval_keys(config: Config, chunk: int) -> chex.Array:
+  """Evaluation keys of every seed after `chunk`, independent of the training keys (resume-safe)."""
+  return jnp.stack([jax.random.fold_in(jax.random.PRNGKey(config.seed + i + 10_007), chunk)
+                    for i in range(config.num_seeds)])
+
+
+def summarize_chunk(config: Config, metrics: dict, learning: np.ndarray) -> list[dict]:
+  """Per-seed summaries of a chunk's per-step metrics (S, episodes, T): means over learning steps."""
+  rows = []
+  for s in range(config.num_seeds):
+    row = {'train_return': float(np.mean(np.sum(metrics['reward'][s], axis=-1)))}
+    for name, value in metrics.items():
+      if name == 'reward':
+        continue
+      v = np.asarray(value[s])[learning] if name != 'planner_std' else np.asarray(value[s])
+      if v.size == 0:
+        continue
+      row[name] = float(np.max(v)) if name.endswith('_max') else float(np.mean(v))
+    rows.append(row)
+  return rows
+
+
+class _DmcRunner:
+  """dm_control backend: host environments, the same jitted plan / replay / update per agent step."""
+
+  def __init__(self, trainer: Trainer):
+    config = self.config = trainer.config
+    seeds = [config.seed + i for i in range(config.num_seeds)]
+    make = lambda seed: envs_lib.make_env(config.task, backend='dmc', obs=config.obs, seed=seed,
+                                          action_repeat=config.repeat,
+                                          episode_length=config.episode_length,
+                                          img_size=config.img_size)
+    self.envs = [make(s) for s in seeds]
+    self.eval_envs = [make(s * 1000 + e) for s in seeds for e in range(config.eval_episodes)]
+    planner, eval_planner = trainer.planner, trainer.eval_planner
+
+    def act(rs, obs, step):
+      key, key_plan = jax.random.split(rs.key)
+      action, pstate = planner.plan(rs.agent.params, rs.planner, obs, key_plan, step)
+      return rs.replace(key=key, planner=pstate), action
+
+    def start_episode(rs, step):
+      key, key_reset = jax.random.split(rs.key)
+      return rs.replace(key=key, planner=planner.reset(rs.planner, step)), key_reset
+
+    self._act = jax.jit(jax.vmap(act, in_axes=(0, 0, None)))
+    self._start = jax.jit(jax.vmap(start_episode, in_axes=(0, None)))
+    self._learn = jax.jit(jax.vmap(trainer.learn_step, in_axes=(0, 0, 0, 0, 0, None, None)))
+    self._pretrain = trainer.pretrain
+    plan = jax.vmap(eval_planner.plan, in_axes=(0, 0, 0, 0, None))
+    self._eval_plan = jax.jit(plan)
+    self._eval_init = jax.jit(jax.vmap(lambda _, step: eval_planner.init(step), in_axes=(0, None)))
+    self.steps_per_episode = config.agent_steps_per_episode
+    self.episodes_per_chunk = trainer.episodes_per_chunk
+
+  def chunk(self, states: RunState, start_step: int):
+    config, T = self.config, self.steps_per_episode
+    per_step = []
+    for e in range(self.episodes_per_chunk):
+      ep_start = start_step + e * T
+      states, key_reset = self._start(states, ep_start)
+      if ep_start >= config.seed_steps and ep_start - T < config.seed_steps:
+        states = self._pretrain(states)
+      env_states = [env.reset(k) for env, k in zip(self.envs, np.asarray(key_reset))]
+      learning = jnp.asarray(ep_start >= config.seed_steps)
+      episode = []
+      for t in range(T):
+        obs = np.stack([s.obs for s in env_states])
+        states, action = self._act(states, obs, ep_start + t)
+        action_np = np.asarray(action)
+        env_states = [env.step(s, a) for env, s, a in zip(self.envs, env_states, action_np)]
+        obs_tp1 = np.stack([s.obs for s in env_states])
+        reward = np.asarray([s.reward for s in env_states], np.float32)
+        states, metrics = self._learn(states, obs, action, reward, obs_tp1,
+                                      jnp.int32(ep_start + t), learning)
+        metrics['planner_std'] = jnp.mean(states.planner.std, axis=-1)
+        episode.append(metrics)
+      per_step.append(jax.tree.map(lambda *x: jnp.stack(x, axis=1), *episode))
+    return states, jax.tree.map(lambda *x: jnp.stack(x, axis=1), *per_step)
+
+  def evaluate(self, params, keys, step: int) -> np.ndarray:
+    config = self.config
+    num_seeds, n = config.num_seeds, config.eval_episodes
+    keys = np.asarray(jax.vmap(lambda k: jax.random.split(k, n + 1))(keys))  # (S, n+1, 2)
+    env_states = [env.reset(k) for env, k in zip(self.eval_envs, keys[:, :n].reshape(-1, 2))]
+    pstate = self._eval_init(jnp.arange(num_seeds * n), step)
+    key_plan = jnp.asarray(np.repeat(keys[:, n], n, axis=0))
+    rep = jax.tree.map(lambda x: jnp.repeat(x, n, axis=0), params)
+    returns = np.zeros(num_seeds * n)
+    for _ in range(self.steps_per_episode):
+      key_plan, key_now = jax.vmap(jax.random.split, out_axes=1)(key_plan)
+      obs = np.stack([s.obs for s in env_states])
+      action, pstate = self._eval_plan(rep, pstate, obs, key_now, step)
+      env_states = [env.step(s, a) for env, s, a in zip(self.eval_envs, env_states,
+                                                       np.asarray(action))]
+      returns += np.asarray([s.reward for s in env_states])
+    return returns.reshape(num_seeds, n)
+
+
+def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False,
+                       log_stream=None) -> list[dict]:
+  """Runs training with evaluation, logging and checkpoints. The only impure function of training.
+
+  Returns the evaluation rows written. Raises DivergenceError on a non-finite loss (no checkpoint of the
+  diverged chunk is written) and checkpoint.CheckpointError for an unusable checkpoint on resume.
+  """
+  from ccem_jax.checkpoint import Checkpointer, config_dict  # orbax import is slow; only the driver needs it
+  from ccem_jax.logger import RunLogger
+  os.makedirs(workdir, exist_ok=True)
+  trainer = make_train(config)
+  logger = RunLogger(workdir, **({'stream': log_stream} if log_stream else {}))
+  ckpt = Checkpointer(workdir)
+  states = init_seeds(trainer)
+  chunks_done = 0
+  if resume and ckpt.latest_step() is not None:
+    states, meta = ckpt.restore(ckpt.latest_step(), states, config)
+    chunks_done = int(meta['chunks_done'])
+    logger.truncate_after(chunks_done * config.eval_every)
+  if config.backend == 'mjx':
+    run_chunk, evaluate = trainer.chunk_seeds, trainer.evaluate_seeds
+  else:
+    runner = _DmcRunner(trainer)
+    run_chunk, evaluate = runner.chunk, runner.evaluate
+  steps_per_chunk = trainer.episodes_per_chunk * config.agent_steps_per_episode
+  num_chunks = config.env_steps // config.eval_every
+  seeds = [config.seed + i for i in range(config.num_seeds)]
+  rows = []
+  wall_start = time.time()
+  for c in range(chunks_done, num_chunks):
+    t0 = time.time()
+    start_step = c * steps_per_chunk
+    states, metrics = run_chunk(states, jnp.int32(start_step))
+    metrics = jax.device_get(metrics)
+    learning = start_step + config.agent_steps_per_episode * np.arange(
+        trainer.episodes_per_chunk) >= config.seed_steps
+    summaries = summarize_chunk(config, metrics, learning)
+    bad = [s for s, row in zip(seeds, summaries) if not all(np.isfinite(list(row.values())))]
+    env_step = (c + 1) * config.eval_every
+    if bad:
+      raise DivergenceError(
+          f'training diverged (non-finite loss) for seed(s) {bad} before env step {env_step}; '
+          f'the last good checkpoint is {ckpt.path(ckpt.latest_step()) if ckpt.latest_step() else "none"}')
+    end_step = start_step + steps_per_chunk
+    returns = np.asarray(evaluate(states.agent.params, eval_keys(config, c), jnp.int32(end_step)))
+    wall = time.time() - wall_start
+    chunk_time = time.time() - t0
+    mean_returns = returns.mean(axis=1)
+    logger.eval_rows(env_step, seeds, mean_returns, wall)
+    logger.metrics_rows([dict(env_step=env_step, seed=s, env_steps_per_s=config.eval_every / chunk_time,
+                              **row) for s, row in zip(seeds, summaries)])
+    ckpt.save(c + 1, states, {'config': config_dict(config), 'chunks_done': c + 1,
+                              'env_step': env_step})
+    rows.extend(dict(env_step=env_step, seed=s, ret=float(r)) for s, r in zip(seeds, mean_returns))
+    logger.progress(env_step, config.env_steps, config.eval_every / chunk_time,
+                    f'eval return {mean_returns.mean():.1f}')
+  ckpt.close()
+  return rows

@@ -1,0 +1,111 @@
+r"""Train TD-MPC + CCEM from the command line.
+
+  python experiments/train.py --task=cartpole-swingup --workdir=runs/cartpole
+  python experiments/train.py --preset=smoke --workdir=/tmp/smoke          # about a minute on CPU
+  python experiments/train.py --num_seeds=5 --planner=tdmpc --nocontrastive # the TD-MPC baseline, 5 seeds
+
+Flags map onto ccem_jax.config.Config; every value is checked before any work starts. Results land in
+<workdir>/eval.csv, <workdir>/metrics.jsonl and <workdir>/checkpoints/.
+"""
+import dataclasses
+import os
+import sys
+
+from absl import app
+from absl import flags
+
+from ccem_jax import config as config_lib
+
+_TASK = flags.DEFINE_string('task', 'cartpole-swingup', f'One of: {", ".join(config_lib.TASKS)}.')
+_BACKEND = flags.DEFINE_string('backend', 'mjx', 'mjx (batched on device) or dmc (dm_control).')
+_OBS = flags.DEFINE_string('obs', 'pixels', 'pixels or state.')
+_PLANNER = flags.DEFINE_string('planner', 'ccem', f'One of: {", ".join(config_lib.PLANNERS)}.')
+_CONTRASTIVE = flags.DEFINE_bool('contrastive', True, 'Add the temporal InfoNCE loss (Eq. 11).')
+_INTRINSIC = flags.DEFINE_bool('intrinsic', None, 'Train Q on r_e + r_i (Eq. 4); default: planner=ccem.')
+_NUM_SEEDS = flags.DEFINE_integer('num_seeds', 1, 'Seeds trained in one process (vmapped).')
+_SEED = flags.DEFINE_integer('seed', 0, 'First seed; seed i of the run is seed + i.')
+_ENV_STEPS = flags.DEFINE_integer('env_steps', None, 'Environment steps (default 100000, the paper).')
+_EVAL_EVERY = flags.DEFINE_integer('eval_every', None, 'Environment steps between evaluations (10000).')
+_EVAL_EPISODES = flags.DEFINE_integer('eval_episodes', None, 'Episodes per evaluation (10).')
+_WORKDIR = flags.DEFINE_string('workdir', None, 'Output folder (created).')
+_RESUME = flags.DEFINE_bool('resume', False, 'Continue the run in --workdir from its last checkpoint.')
+_PRESET = flags.DEFINE_string('preset', None, f'Named settings: {", ".join(("smoke",))}.')
+_OVERRIDE = flags.DEFINE_multi_string('set', [], 'Any other Config field, as name=value.')
+
+# `--preset=smoke`: a tiny network, short episodes and a few hundred steps: about a minute on CPU.
+PRESETS = {
+    'smoke': dict(episode_length=200, env_steps=800, eval_every=400, eval_episodes=2, seed_steps=25,
+                  horizon=3, horizon_schedule_steps=50, std_schedule_steps=50, num_samples=32,
+                  num_elites=8, iterations=2, batch_size=16, mlp_dim=64, enc_dim=64, latent_dim=16,
+                  num_channels=8, action_repeat=8),
+}
+
+
+def _parse_override(text: str, fields: dict) -> tuple[str, object]:
+  name, sep, value = text.partition('=')
+  if not sep or name not in fields:
+    raise ValueError(f'invalid --set={text!r}: allowed name=value with name one of the Config fields')
+  kind = fields[name].type
+  if value == 'None':
+    return name, None
+  if 'bool' in str(kind):
+    if value not in ('True', 'False', 'true', 'false', '1', '0'):
+      raise ValueError(f'invalid --set {name}={value!r}: allowed True or False')
+    return name, value in ('True', 'true', '1')
+  for cast in (int, float):
+    if cast.__name__ in str(kind):
+      try:
+        return name, cast(value)
+      except ValueError:
+        raise ValueError(f'invalid --set {name}={value!r}: allowed a {cast.__name__}') from None
+  return name, value
+
+
+def build_config() -> config_lib.Config:
+  """Maps the flags (preset first, then explicit flags, then --set) onto a validated Config."""
+  kwargs = {}
+  if _PRESET.value is not None:
+    if _PRESET.value not in PRESETS:
+      raise ValueError(f'invalid preset={_PRESET.value!r}: allowed {", ".join(PRESETS)}')
+    kwargs.update(PRESETS[_PRESET.value])
+  kwargs.update(task=_TASK.value, backend=_BACKEND.value, obs=_OBS.value, planner=_PLANNER.value,
+                contrastive=_CONTRASTIVE.value, intrinsic=_INTRINSIC.value,
+                num_seeds=_NUM_SEEDS.value, seed=_SEED.value)
+  for flag, name in ((_ENV_STEPS, 'env_steps'), (_EVAL_EVERY, 'eval_every'),
+                     (_EVAL_EPISODES, 'eval_episodes')):
+    if flag.value is not None:
+      kwargs[name] = flag.value
+  fields = {f.name: f for f in dataclasses.fields(config_lib.Config)}
+  kwargs.update(_parse_override(text, fields) for text in _OVERRIDE.value)
+  return config_lib.Config(**kwargs)
+
+
+def check_workdir(workdir, resume: bool) -> None:
+  if not workdir:
+    raise ValueError('invalid workdir=None: allowed a folder path (--workdir=...)')
+  if os.path.exists(workdir) and not os.path.isdir(workdir):
+    raise ValueError(f'invalid workdir={workdir!r}: it is a file; allowed a folder or a new path')
+  has_run = os.path.isdir(os.path.join(workdir, 'checkpoints')) or os.path.exists(
+      os.path.join(workdir, 'eval.csv'))
+  if has_run and not resume:
+    raise ValueError(f'invalid workdir={workdir!r}: it holds a run; allowed --resume or a new folder')
+
+
+def main(argv):
+  if len(argv) > 1:
+    sys.exit(f'error: unexpected arguments {argv[1:]}')
+  try:
+    config = build_config()
+    check_workdir(_WORKDIR.value, _RESUME.value)
+  except ValueError as e:
+    sys.exit(f'error: {e}')
+  from ccem_jax import train  # heavy imports only once the flags are known to be good
+  from ccem_jax.checkpoint import CheckpointError
+  try:
+    train.train_and_evaluate(config, _WORKDIR.value, resume=_RESUME.value)
+  except (train.DivergenceError, CheckpointError) as e:
+    sys.exit(f'error: {e}')
+
+
+if __name__ == '__main__':
+  app.run(main)
