@@ -1,0 +1,275 @@
+"""The TD-MPC + CCEM learner: `make_agent(config, nets)` returns pure `init`, `update` and `losses`.
+
+One update differentiates the weighted sum of every loss of the paper (Eqs. 8, 9 and 11) with one
+`jax.grad` over the whole parameter tree, then steps one `optax.multi_transform` whose groups carry
+the three learning rates of §V.B:
+
+  model        encoder, dynamics, reward, q1, q2   lr (eta_m)           TOLD, Eq. 8
+  policy       policy                              lr (eta_m)           Eq. 5 (own clip, as TD-MPC)
+  inverse      inverse                             inverse_lr (eta_i)   Eq. 9
+  contrastive  action_encoder, contrastive_w       contrastive_lr (eta_c)  Eq. 11
+
+Each group clips its own gradient to a global norm of `grad_clip_norm`, as each of the authors'
+optimisers does. The encoder is moved by Eqs. 8, 9 and 11 but sits in the model group with one Adam;
+the gradients that Eqs. 9 and 11 send into it are scaled by inverse_lr / lr and contrastive_lr / lr
+(`_scale_grad`), which approximates their own step sizes (exact for plain SGD, not for Adam).
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import chex
+import flax.struct
+import jax
+import jax.numpy as jnp
+import optax
+
+from ccem_jax import losses as L
+from ccem_jax.augment import augment
+from ccem_jax.config import Config
+from ccem_jax.networks import Networks
+from ccem_jax.replay import Batch
+
+Params = Any
+
+_GROUPS = {'encoder': 'model', 'dynamics': 'model', 'reward': 'model', 'q1': 'model', 'q2': 'model',
+           'policy': 'policy', 'inverse': 'inverse', 'action_encoder': 'contrastive',
+           'contrastive_w': 'contrastive'}
+_TARGETS = ('encoder', 'q1', 'q2')
+
+
+@flax.struct.dataclass
+class TrainState:
+  """Everything an update reads and writes.
+
+  params:         the full params pytree of `make_networks` (the planner reads it).
+  target_params:  {'encoder', 'q1', 'q2'}: EMA copies (h_target of Eqs. 7, 11; Q_target of Eq. 4).
+  opt_state:      state of the multi-transform optimiser.
+  max_extrinsic:  () float32 running max r_e^max of Eq. 3.
+  max_intrinsic:  () float32 running max r_i^max of Eq. 3 (of the unnormalised error).
+  env_step:       () int32 environment steps so far; set by the training loop (E_t of Eq. 3).
+  update_step:    () int32 updates done so far.
+  """
+  params: Params
+  target_params: Params
+  opt_state: optax.OptState
+  max_extrinsic: chex.Array
+  max_intrinsic: chex.Array
+  env_step: chex.Array
+  update_step: chex.Array
+
+
+class Agent(NamedTuple):
+  """init(key) -> TrainState; update(state, batch, key) -> (state, metrics) (jitted);
+  losses(params, state, batch, key) -> dict of every loss (pure, differentiable in params)."""
+  init: Callable[[chex.PRNGKey], TrainState]
+  update: Callable[[TrainState, Batch, chex.PRNGKey], tuple[TrainState, dict]]
+  losses: Callable[[Params, TrainState, Batch, chex.PRNGKey], dict]
+
+
+def _scale_grad(x: chex.Array, scale: float) -> chex.Array:
+  """Identity in the forward pass; multiplies the gradient flowing back into x by `scale`."""
+  return scale * x + jax.lax.stop_gradient((1.0 - scale) * x)
+
+
+def _noisy_policy(nets: Networks, params: Params, z: chex.Array, key: chex.PRNGKey, std: float,
+                  clip: float) -> chex.Array:
+  """pi(z, std) of TD-MPC: tanh mean + clipped Gaussian noise, clamped to [-1, 1] with a
+  straight-through gradient (TD-MPC's TruncatedNormal), so saturated actions still teach pi."""
+  mu = nets.pi_mean(params, z)
+  a = mu + jnp.clip(std * jax.random.normal(key, mu.shape), -clip, clip)
+  return a + jax.lax.stop_gradient(jnp.clip(a, -1.0, 1.0) - a)
+
+
+def _vmap2(fn: Callable) -> Callable:
+  """fn of one (t, b) element mapped over leading (T, B) axes."""
+  return jax.vmap(jax.vmap(fn))
+
+
+def make_optimizer(config: Config) -> optax.GradientTransformation:
+  """Adam per parameter group (see module docstring); disabled losses' groups are frozen."""
+  def group(lr):
+    return optax.chain(optax.clip_by_global_norm(config.grad_clip_norm), optax.adam(lr))
+  transforms = {
+      'model': group(config.lr),
+      'policy': group(config.lr),
+      'inverse': group(config.inverse_lr) if config.use_intrinsic else optax.set_to_zero(),
+      'contrastive': group(config.contrastive_lr) if config.contrastive else optax.set_to_zero(),
+  }
+  def labels(params):
+    return {name: jax.tree.map(lambda _, g=_GROUPS[name]: g, sub) for name, sub in params.items()}
+  return optax.multi_transform(transforms, labels)
+
+
+def make_agent(config: Config, nets: Networks) -> Agent:
+  """Builds the pure learner of `config` over the networks `nets`.
+
+  Variant switches: `config.contrastive` False drops Eq. 11 (action encoder and W never move);
+  `config.use_intrinsic` False drops r^i from Eq. 4 *and* the inverse model (Eq. 9), whose only role
+  is the curiosity signal, so the 'tdmpc' variant is plain TD-MPC.
+  """
+  optimizer = make_optimizer(config)
+  horizon_scale = 1.0 / config.horizon
+  inverse_ratio = config.inverse_lr / config.lr
+  contrastive_ratio = config.contrastive_lr / config.lr
+  c_intrinsic = config.c_intrinsic
+  noise = dict(std=config.policy_noise_std, clip=config.policy_noise_clip)
+
+  def init(key: chex.PRNGKey) -> TrainState:
+    params = nets.init(key)
+    return TrainState(
+        params=params,
+        target_params={name: params[name] for name in _TARGETS},
+        opt_state=optimizer.init(params),
+        max_extrinsic=jnp.asarray(config.max_extrinsic_init, jnp.float32),
+        max_intrinsic=jnp.asarray(config.max_intrinsic_init, jnp.float32),
+        env_step=jnp.zeros((), jnp.int32),
+        update_step=jnp.zeros((), jnp.int32))
+
+  def losses(params: Params, state: TrainState, batch: Batch, key: chex.PRNGKey) -> dict:
+    """Every loss of one batch, for params `params` (targets, maxima and clocks from `state`).
+
+    Args:
+      params: the params pytree to differentiate.
+      state: TrainState (its params are not used).
+      batch: Batch, obs (H+1, B, *obs_shape), action (H, B, A), reward (H, B), weights (B,).
+      key: key of the augmentation and of the policy noise.
+    Returns:
+      dict of () scalars: value_loss, reward_loss, consistency_loss, policy_loss (each the batch mean
+      of the lambda-weighted sum over t), told_loss (Eq. 8, importance-weighted), inverse_loss
+      (Eq. 9), contrastive_loss (Eq. 11; 0 when off), intrinsic_reward_mean/max (Eq. 3 as added to
+      Eq. 4; 0 when off), max_extrinsic, max_intrinsic (the raised maxima), total (the differentiated
+      objective); and td_error (B,) the lambda-weighted L1 TD error for replay priorities.
+    """
+    horizon, batch_size = batch.action.shape[:2]
+    chex.assert_shape(batch.reward, (horizon, batch_size))
+    chex.assert_shape(batch.weights, (batch_size,))
+    chex.assert_axis_dimension(batch.obs, 0, horizon + 1)
+    key_aug, key_target_pi, key_pi = jax.random.split(key, 3)
+    sg = jax.lax.stop_gradient
+
+    obs = batch.obs
+    if obs.ndim == 5:  # (H+1, B, height, width, channels) pixels; states are not augmented.
+      obs = augment(obs, key_aug, config.shift_pad)
+    # One augmentation draw per observation is shared by every consumer of it.
+    z_obs = nets.encode(params['encoder'], obs)  # (H+1, B, L)
+    z_target_tp1 = sg(nets.encode(state.target_params['encoder'], obs[1:]))  # (H, B, L)
+
+    # Eq. 3: curiosity of the forward model on online latents of real observations, no gradient.
+    z_pred_tp1 = nets.next(sg(params), sg(z_obs[:-1]), batch.action)
+    error = _vmap2(lambda p, z: L.prediction_error(p, z, config.intrinsic_norm))(
+        z_pred_tp1, sg(z_obs[1:]))
+    max_extrinsic, max_intrinsic = L.update_maxima(state.max_extrinsic, state.max_intrinsic,
+                                                   batch.reward, error)
+    clock = state.env_step if config.intrinsic_decay_clock == 'env_step' else state.update_step
+    r_i = _vmap2(lambda e: L.intrinsic_reward(e, max_extrinsic, max_intrinsic, clock, c_intrinsic,
+                                              config.intrinsic_decay))(error)
+    if not config.use_intrinsic:
+      r_i = jnp.zeros_like(r_i)
+
+    # Eq. 4 target: online encoder (no grad), online pi with TD-MPC's noise, target Q.
+    z_tp1 = sg(z_obs[1:])
+    a_tp1 = _noisy_policy(nets, sg(params), z_tp1, key_target_pi, **noise)
+    q1_tp1, q2_tp1 = nets.q(state.target_params, z_tp1, a_tp1)
+    target = sg(_vmap2(lambda re, ri, q1, q2: L.td_target(re, ri, q1, q2, config.discount))(
+        batch.reward, r_i, q1_tp1, q2_tp1))
+
+    # Latent rollout z_{t+1} = d(z_t, a_t) from z_0 = h(aug o_0).
+    def rollout_step(z, a):
+      q1, q2 = nets.q(params, z, a)
+      return nets.next(params, z, a), (z, q1, q2, nets.reward(params, z, a))
+    z_last, (z_roll, q1, q2, r_pred) = jax.lax.scan(rollout_step, z_obs[0], batch.action)
+    z_rollout_tp1 = jnp.concatenate([z_roll[1:], z_last[None]], axis=0)  # (H, B, L)
+
+    value = _vmap2(L.value_loss)(q1, q2, target)
+    reward = _vmap2(L.reward_loss)(r_pred, batch.reward)
+    consistency = _vmap2(lambda z, zt: L.consistency_loss(z, zt, config.consistency_reduction))(
+        z_rollout_tp1, z_target_tp1)
+    td_error = jax.vmap(L.rho_weighted_sum, in_axes=(1, None))(
+        _vmap2(L.td_error)(q1, q2, target), config.rho)
+
+    # Eq. 5 on every detached latent z_0..z_H, Q frozen: only pi moves.
+    z_pi = sg(jnp.concatenate([z_roll, z_last[None]], axis=0))  # (H+1, B, L)
+    frozen = sg(params)
+    a_pi = _noisy_policy(nets, {'policy': params['policy']}, z_pi, key_pi, **noise)
+    q1_pi, q2_pi = nets.q(frozen, z_pi, a_pi)
+    policy = _vmap2(L.policy_loss)(q1_pi, q2_pi)
+
+    told_model, told_policy = jax.vmap(
+        lambda v, r, c, p: L.told_objective(
+            v, r, c, p, rho=config.rho, value_coef=config.value_coef,
+            reward_coef=config.reward_coef, consistency_coef=config.consistency_coef),
+        in_axes=1)(value, reward, consistency, policy)
+    weighted_model = jnp.mean(batch.weights * told_model)
+    mean_policy = jnp.mean(told_policy)
+    # TD-MPC scales the model gradient (not the policy's) by 1/H.
+    total = horizon_scale * weighted_model + mean_policy
+
+    out = {}
+    if config.use_intrinsic:  # Eqs. 2 and 9, online latents of both observations, with gradient.
+      z_inv = _scale_grad(z_obs, inverse_ratio)
+      a_inv = nets.inverse(params, z_inv[:-1], z_inv[1:])
+      inverse = _vmap2(lambda ap, a: L.inverse_loss(ap, a, config.inverse_reduction))(
+          a_inv, batch.action)
+      out['inverse_loss'] = jnp.mean(jax.vmap(L.inverse_objective, in_axes=1)(inverse))
+      total = total + config.inverse_coef * out['inverse_loss']
+    else:
+      out['inverse_loss'] = jnp.zeros(())
+    if config.contrastive:  # Eq. 11 at t = 0 only.
+      u_0 = nets.action_features(params, batch.action[0])
+      out['contrastive_loss'] = L.temporal_infonce(
+          _scale_grad(z_obs[0], contrastive_ratio), u_0, params['contrastive_w'], z_target_tp1[0])
+      total = total + config.contrastive_coef * out['contrastive_loss']
+    else:
+      out['contrastive_loss'] = jnp.zeros(())
+
+    out.update(
+        value_loss=jnp.mean(jax.vmap(L.rho_weighted_sum, in_axes=(1, None))(value, config.rho)),
+        reward_loss=jnp.mean(jax.vmap(L.rho_weighted_sum, in_axes=(1, None))(reward, config.rho)),
+        consistency_loss=jnp.mean(
+            jax.vmap(L.rho_weighted_sum, in_axes=(1, None))(consistency, config.rho)),
+        policy_loss=mean_policy,
+        told_loss=weighted_model + mean_policy,
+        intrinsic_reward_mean=jnp.mean(r_i),
+        intrinsic_reward_max=jnp.max(r_i),
+        max_extrinsic=max_extrinsic,
+        max_intrinsic=max_intrinsic,
+        total=total,
+        td_error=td_error)
+    return out
+
+  def update(state: TrainState, batch: Batch, key: chex.PRNGKey) -> tuple[TrainState, dict]:
+    """One gradient step on every loss, then the EMA targets.
+
+    Args:
+      state: TrainState (env_step set by the loop).
+      batch: Batch, time-major (see ccem_jax/replay.py).
+      key: key of this update.
+    Returns:
+      (new state, metrics): metrics as `losses` plus grad_norm (before clipping).
+    """
+    def objective(params):
+      out = losses(params, state, batch, key)
+      return out['total'], out
+
+    grads, metrics = jax.grad(objective, has_aux=True)(state.params)
+    updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+    params = optax.apply_updates(state.params, updates)
+
+    def ema(name, every):
+      do = state.update_step % every == 0
+      new = optax.incremental_update(params[name], state.target_params[name], config.tau)
+      return jax.tree.map(lambda n, o: jnp.where(do, n, o), new, state.target_params[name])
+    target_params = {
+        'encoder': ema('encoder', config.target_encoder_every),
+        'q1': ema('q1', config.target_q_every),
+        'q2': ema('q2', config.target_q_every),
+    }
+    metrics = dict(metrics, grad_norm=optax.global_norm(grads))
+    state = state.replace(
+        params=params, target_params=target_params, opt_state=opt_state,
+        max_extrinsic=metrics['max_extrinsic'], max_intrinsic=metrics['max_intrinsic'],
+        update_step=state.update_step + 1)
+    return state, metrics
+
+  return Agent(init=init, update=jax.jit(update), losses=losses)
