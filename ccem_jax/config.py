@@ -245,3 +245,25 @@ class Config:
     _require(self.min_std_end <= self.min_std_start <= self.max_std, 'min_std_start',
              self.min_std_start, f'min_std_end ({self.min_std_end}) <= min_std_start <= max_std '
              f'({self.max_std})')
+
+
+def parse_override(text: str) -> tuple[str, object]:
+  """'name=value' -> (name, value typed as the Config field), for command-line overrides."""
+  fields = {f.name: f for f in dataclasses.fields(Config)}
+  name, sep, value = text.partition('=')
+  if not sep or name not in fields:
+    raise ValueError(f'invalid override {text!r}: allowed name=value with name a Config field')
+  kind = str(fields[name].type)
+  if value == 'None' and 'Optional' in kind:
+    return name, None
+  if 'bool' in kind:
+    if value not in ('True', 'False', 'true', 'false', '1', '0'):
+      raise ValueError(f'invalid {name}={value!r}: allowed True or False')
+    return name, value in ('True', 'true', '1')
+  for cast in (int, float):
+    if cast.__name__ in kind:
+      try:
+        return name, cast(value)
+      except ValueError:
+        raise ValueError(f'invalid {name}={value!r}: allowed a {cast.__name__}') from None
+  return name, value

@@ -7,7 +7,6 @@ r"""Train TD-MPC + CCEM from the command line.
 Flags map onto ccem_jax.config.Config; every value is checked before any work starts. Results land in
 <workdir>/eval.csv, <workdir>/metrics.jsonl and <workdir>/checkpoints/.
 """
-import dataclasses
 import os
 import sys
 
@@ -41,26 +40,6 @@ PRESETS = {
 }
 
 
-def _parse_override(text: str, fields: dict) -> tuple[str, object]:
-  name, sep, value = text.partition('=')
-  if not sep or name not in fields:
-    raise ValueError(f'invalid --set={text!r}: allowed name=value with name one of the Config fields')
-  kind = fields[name].type
-  if value == 'None':
-    return name, None
-  if 'bool' in str(kind):
-    if value not in ('True', 'False', 'true', 'false', '1', '0'):
-      raise ValueError(f'invalid --set {name}={value!r}: allowed True or False')
-    return name, value in ('True', 'true', '1')
-  for cast in (int, float):
-    if cast.__name__ in str(kind):
-      try:
-        return name, cast(value)
-      except ValueError:
-        raise ValueError(f'invalid --set {name}={value!r}: allowed a {cast.__name__}') from None
-  return name, value
-
-
 def build_config() -> config_lib.Config:
   """Maps the flags (preset first, then explicit flags, then --set) onto a validated Config."""
   kwargs = {}
@@ -75,8 +54,7 @@ def build_config() -> config_lib.Config:
                      (_EVAL_EPISODES, 'eval_episodes')):
     if flag.value is not None:
       kwargs[name] = flag.value
-  fields = {f.name: f for f in dataclasses.fields(config_lib.Config)}
-  kwargs.update(_parse_override(text, fields) for text in _OVERRIDE.value)
+  kwargs.update(config_lib.parse_override(text) for text in _OVERRIDE.value)
   return config_lib.Config(**kwargs)
 
 

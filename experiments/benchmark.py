@@ -1,0 +1,178 @@
+r"""Speed of each part and of whole training, printed as one table (and optionally saved as JSON).
+
+  python experiments/benchmark.py                       # everything at the default sizes
+  python experiments/benchmark.py --parts=plan,update --plan_batches=1,64
+  python experiments/benchmark.py --parts=env --env_batches=1,64,1024 --tasks=cartpole-swingup
+  python experiments/benchmark.py --parts=train --train_seeds=1,5 --train_env_steps=20000
+
+Each timing is the median of --repeats calls after a compile-and-warm-up call, with
+`jax.block_until_ready` around every call. Nothing here is asserted: numbers go to BUILD_NOTES.md.
+"""
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+
+from absl import app
+from absl import flags
+
+_PARTS = flags.DEFINE_list('parts', ['plan', 'update', 'env', 'train'], 'plan, update, env, train.')
+_TASKS = flags.DEFINE_list('tasks', ['cartpole-swingup'], 'Tasks for env and train parts.')
+_PLANNERS = flags.DEFINE_list('planners', ['ccem', 'tdmpc'], 'Scoring functions for the plan part.')
+_PLAN_BATCHES = flags.DEFINE_list('plan_batches', ['1', '64'], 'Env batch sizes for the plan part.')
+_ENV_BATCHES = flags.DEFINE_list('env_batches', ['1', '64', '1024'], 'Env batch sizes (env part).')
+_UPDATE_BATCH = flags.DEFINE_integer('update_batch', 256, 'Batch size of the update part.')
+_UPDATE_SEEDS = flags.DEFINE_list('update_seeds', ['1'], 'Seeds vmapped in the update part.')
+_TRAIN_SEEDS = flags.DEFINE_list('train_seeds', ['1', '5'], 'Seeds of the end-to-end part.')
+_TRAIN_ENV_STEPS = flags.DEFINE_integer('train_env_steps', 20_000, 'Env steps of the train part.')
+_TRAIN_BACKENDS = flags.DEFINE_list('train_backends', ['mjx'], 'mjx and/or dmc for the train part.')
+_OBS = flags.DEFINE_string('obs', 'pixels', 'pixels or state.')
+_DMC = flags.DEFINE_bool('dmc', True, "Also measure dm_control's frames/s in the env part.")
+_REPEATS = flags.DEFINE_integer('repeats', 10, 'Timed calls per measurement.')
+_JSON_OUT = flags.DEFINE_string('json_out', None, 'Write the rows as JSON here too.')
+_SET = flags.DEFINE_multi_string('set', [], 'Config overrides name=value (e.g. compute_dtype=bfloat16).')
+
+ROWS = []
+
+
+def _row(part, what, batch, seconds, unit_count, unit, note=''):
+  ROWS.append(dict(part=part, what=what, batch=batch, ms=1e3 * seconds,
+                   per_s=unit_count / seconds if seconds > 0 else float('nan'), unit=unit, note=note))
+  print(f'{part:7s} {what:42s} batch {batch:>5} {1e3 * seconds:10.3f} ms '
+        f'{unit_count / seconds:14,.0f} {unit}/s {note}', flush=True)
+
+
+def _time(fn, *args, repeats=None):
+  import jax
+  jax.block_until_ready(fn(*args))
+  times = []
+  for _ in range(repeats or _REPEATS.value):
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    times.append(time.perf_counter() - t0)
+  return statistics.median(times)
+
+
+def _config(**kw):
+  from ccem_jax.config import Config, parse_override
+  kw.update(parse_override(text) for text in _SET.value)
+  return Config(**kw)
+
+
+def bench_plan():
+  import jax
+  import jax.numpy as jnp
+  from ccem_jax import networks, planner as planner_lib
+  for name in _PLANNERS.value:
+    config = _config(planner=name, obs=_OBS.value)
+    obs_shape = (84, 84, 9) if config.obs == 'pixels' else (5,)
+    nets = networks.make_networks(config, obs_shape, 6)
+    params = nets.init(jax.random.PRNGKey(0))
+    planner = planner_lib.make_planner(config, nets, train=True)
+    step = jnp.int32(config.seed_steps + config.horizon_schedule_steps)  # full horizon, past seed phase
+    for batch in map(int, _PLAN_BATCHES.value):
+      pstate = jax.vmap(lambda _: planner.init(step))(jnp.arange(batch))
+      obs = jnp.zeros((batch,) + obs_shape, jnp.uint8 if config.obs == 'pixels' else jnp.float32)
+      keys = jax.random.split(jax.random.PRNGKey(1), batch)
+      plan = jax.jit(jax.vmap(planner.plan, in_axes=(None, 0, 0, 0, None)))
+      seconds = _time(plan, params, pstate, obs, keys, step)
+      _row('plan', f'{name} {config.num_samples}+{config.num_pi_trajs} x{config.iterations} '
+           f'H={config.horizon} A=6', batch, seconds, batch, 'env-plans',
+           f'{1e3 * seconds / batch:.3f} ms/env')
+
+
+def bench_update():
+  import jax
+  import jax.numpy as jnp
+  from ccem_jax import agent as agent_lib, networks
+  from ccem_jax.replay import Batch
+  config = _config(obs=_OBS.value, batch_size=_UPDATE_BATCH.value)
+  obs_shape = (84, 84, 9) if config.obs == 'pixels' else (5,)
+  action_dim = 6
+  nets = networks.make_networks(config, obs_shape, action_dim)
+  agent = agent_lib.make_agent(config, nets)
+  H, B = config.horizon, config.batch_size
+  key = jax.random.PRNGKey(0)
+  if config.obs == 'pixels':
+    obs = jax.random.randint(key, (H + 1, B) + obs_shape, 0, 255).astype(jnp.uint8)
+  else:
+    obs = jax.random.normal(key, (H + 1, B) + obs_shape)
+  batch = Batch(obs=obs, action=jax.random.uniform(key, (H, B, action_dim), minval=-1, maxval=1),
+                reward=jax.random.uniform(key, (H, B)), weights=jnp.ones(B),
+                indices=jnp.arange(B, dtype=jnp.int32))
+  for seeds in map(int, _UPDATE_SEEDS.value):
+    states = jax.vmap(agent.init)(jax.random.split(key, seeds))
+    batches = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,) + x.shape), batch)
+    keys = jax.random.split(key, seeds)
+    update = jax.jit(jax.vmap(agent.update))
+    seconds = _time(lambda s: update(s, batches, keys)[1]['total_loss'], states)
+    _row('update', f'{config.obs} B={B} H={H} ({config.compute_dtype if hasattr(config, "compute_dtype") else "float32"})',
+         seeds, seconds, seeds, 'updates', f'{seeds} seed(s) vmapped')
+
+
+def bench_env():
+  import jax
+  import jax.numpy as jnp
+  from ccem_jax import envs
+  for task in _TASKS.value:
+    env = envs.make_env(task, backend='mjx', obs=_OBS.value)
+    for batch in map(int, _ENV_BATCHES.value):
+      keys = jax.random.split(jax.random.PRNGKey(0), batch)
+      states = jax.jit(jax.vmap(env.reset))(keys)
+      actions = jax.random.uniform(jax.random.PRNGKey(1), (batch, env.action_dim), minval=-1, maxval=1)
+      step = jax.jit(jax.vmap(env.step))
+      seconds = _time(lambda s: step(s, actions).obs, states)
+      frames = batch if _OBS.value == 'pixels' else 0
+      _row('env', f'mjx {task} {_OBS.value} (x{env.action_repeat} physics repeat)', batch, seconds,
+           batch, 'control-steps', f'{frames / seconds:,.0f} frames/s' if frames else '')
+    if _DMC.value and _OBS.value == 'pixels':
+      env = envs.make_env(task, backend='dmc', obs='pixels')
+      state = env.reset(jax.random.PRNGKey(0))
+      action = jnp.zeros(env.action_dim)
+      t0 = time.perf_counter()
+      n = 100
+      for _ in range(n):
+        state = env.step(state, action)
+      seconds = (time.perf_counter() - t0) / n
+      _row('env', f'dm_control {task} pixels (EGL render)', 1, seconds, 1, 'control-steps',
+           f'{1 / seconds:,.0f} frames/s')
+
+
+def bench_train():
+  from ccem_jax import train
+  for backend in _TRAIN_BACKENDS.value:
+    for task in _TASKS.value:
+      for seeds in map(int, _TRAIN_SEEDS.value):
+        steps = _TRAIN_ENV_STEPS.value
+        config = _config(task=task, obs=_OBS.value, backend=backend, num_seeds=seeds,
+                         env_steps=steps, eval_every=min(steps, 10_000))
+        with tempfile.TemporaryDirectory() as workdir:
+          t0 = time.perf_counter()
+          train.train_and_evaluate(config, workdir, log_stream=open(os.devnull, 'w'))
+          seconds = time.perf_counter() - t0
+        agent_steps = seeds * steps // config.repeat
+        _row('train', f'{backend} {task} {_OBS.value} {steps} env steps (incl. compile, eval)', seeds,
+             seconds, agent_steps, 'agent-steps', f'{seeds * steps / seconds:,.0f} env steps/s')
+
+
+def main(argv):
+  del argv
+  sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+  import jax
+  print(f'# devices: {jax.devices()}  jax {jax.__version__}  '
+        f'{time.strftime("%Y-%m-%d %H:%M", time.gmtime())} UTC', flush=True)
+  parts = {'plan': bench_plan, 'update': bench_update, 'env': bench_env, 'train': bench_train}
+  for part in _PARTS.value:
+    if part not in parts:
+      sys.exit(f'error: invalid parts={part!r}: allowed {", ".join(parts)}')
+  for part in _PARTS.value:
+    parts[part]()
+  if _JSON_OUT.value:
+    with open(_JSON_OUT.value, 'w') as f:
+      json.dump(dict(devices=str(jax.devices()), rows=ROWS), f, indent=1)
+
+
+if __name__ == '__main__':
+  app.run(main)

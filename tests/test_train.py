@@ -1,0 +1,158 @@
+"""End-to-end training: smoke runs, resume, seed equivalence, sharded seeds, learning, CLI errors."""
+import csv
+import json
+import os
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from ccem_jax import train
+from ccem_jax.checkpoint import CheckpointError, Checkpointer
+from ccem_jax.config import Config
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+# A few hundred agent steps with tiny networks: each run compiles once and finishes in seconds on CPU.
+TINY = dict(task='cartpole-swingup', episode_length=160, action_repeat=8, env_steps=640,
+            eval_every=320, eval_episodes=2, seed_steps=20, horizon=3, horizon_schedule_steps=40,
+            std_schedule_steps=40, num_samples=16, num_elites=4, iterations=2, batch_size=8,
+            mlp_dim=32, enc_dim=32, latent_dim=8, num_channels=4)
+
+
+def read_eval(workdir):
+  with open(os.path.join(workdir, 'eval.csv'), newline='') as f:
+    return [(int(r['env_step']), int(r['seed']), float(r['return'])) for r in csv.DictReader(f)]
+
+
+def read_metrics(workdir):
+  with open(os.path.join(workdir, 'metrics.jsonl')) as f:
+    return [json.loads(line) for line in f]
+
+
+@pytest.mark.parametrize('backend', ['mjx', 'dmc'])
+def test_smoke_run_pixels_writes_outputs(tmp_path, backend):
+  config = Config(obs='pixels', backend=backend, **TINY)
+  rows = train.train_and_evaluate(config, str(tmp_path))
+  evals = read_eval(tmp_path)
+  assert [e[0] for e in evals] == [320, 640]
+  assert all(np.isfinite(e[2]) for e in evals)
+  assert len(rows) == 2
+  metrics = read_metrics(tmp_path)
+  assert [m['env_step'] for m in metrics] == [320, 640]
+  # Updates start after 20 seed steps (the first of 2 episodes of 20 agent steps): losses are logged.
+  assert np.isfinite(metrics[-1]['total_loss']) and 'planner_std' in metrics[-1]
+  assert Checkpointer(str(tmp_path)).latest_step() == 2
+
+
+def test_resume_after_first_checkpoint_gives_same_eval_rows(tmp_path):
+  full = Config(obs='state', **TINY)
+  train.train_and_evaluate(full, str(tmp_path / 'full'))
+  # The "killed" run stopped right after its first checkpoint; the resumed one continues from it.
+  train.train_and_evaluate(full.__class__(**{**TINY, 'obs': 'state', 'env_steps': 320}),
+                           str(tmp_path / 'killed'))
+  # Rows a killed run wrote after its last checkpoint are dropped on resume.
+  with open(tmp_path / 'killed' / 'eval.csv', 'a') as f:
+    f.write('640,0,123.0,1.0\n')
+  train.train_and_evaluate(full, str(tmp_path / 'killed'), resume=True)
+  assert read_eval(tmp_path / 'killed') == read_eval(tmp_path / 'full')
+
+
+def test_unfinished_checkpoint_write_leaves_previous_usable(tmp_path):
+  config = Config(obs='state', **{**TINY, 'env_steps': 320})
+  train.train_and_evaluate(config, str(tmp_path))
+  # What a kill in the middle of orbax's write of checkpoint 2 leaves behind: a temporary folder.
+  os.makedirs(tmp_path / 'checkpoints' / '2.orbax-checkpoint-tmp-1234' / 'state')
+  ckpt = Checkpointer(str(tmp_path))
+  assert ckpt.latest_step() == 1
+  states = train.init_seeds(train.make_train(config))
+  restored, meta = ckpt.restore(1, states, config)
+  assert meta['chunks_done'] == 1
+
+
+def test_corrupt_and_incompatible_checkpoints_name_the_file(tmp_path):
+  config = Config(obs='state', **{**TINY, 'env_steps': 320})
+  train.train_and_evaluate(config, str(tmp_path))
+  trainer = train.make_train(config)
+  states = train.init_seeds(trainer)
+  other = Config(obs='state', **{**TINY, 'env_steps': 320, 'latent_dim': 12})
+  with pytest.raises(CheckpointError, match=r'checkpoints/1.*latent_dim'):
+    Checkpointer(str(tmp_path)).restore(1, states, other)
+  for root, _, files in os.walk(tmp_path / 'checkpoints' / '1' / 'state'):
+    for name in files:
+      with open(os.path.join(root, name), 'wb') as f:
+        f.write(b'garbage')
+  with pytest.raises(CheckpointError, match=r'checkpoints/1'):
+    Checkpointer(str(tmp_path)).restore(1, states, config)
+
+
+def test_seed_i_of_n_seed_run_equals_single_seed_run(tmp_path):
+  two = Config(obs='state', num_seeds=2, seed=0, **TINY)
+  one = Config(obs='state', num_seeds=1, seed=1, **TINY)
+  train.train_and_evaluate(two, str(tmp_path / 'two'))
+  train.train_and_evaluate(one, str(tmp_path / 'one'))
+  seed1 = [(s, r) for s, seed, r in read_eval(tmp_path / 'two') if seed == 1]
+  single = [(s, r) for s, seed, r in read_eval(tmp_path / 'one')]
+  np.testing.assert_allclose([r for _, r in seed1], [r for _, r in single], rtol=1e-4, atol=1e-3)
+  m_two = [m for m in read_metrics(tmp_path / 'two') if m['seed'] == 1]
+  m_one = read_metrics(tmp_path / 'one')
+  for a, b in zip(m_two, m_one):
+    np.testing.assert_allclose(a['total_loss'], b['total_loss'], rtol=1e-4, atol=1e-5)
+
+
+SHARDED_SCRIPT = r'''
+import json, sys
+import jax
+from ccem_jax import train
+from ccem_jax.config import Config
+config = Config(**json.loads(sys.argv[1]))
+assert jax.device_count() == 4, jax.device_count()
+trainer = train.make_train(config)
+states = train.init_seeds(trainer)
+assert len(states.key.sharding.device_set) == 4, states.key.sharding
+train.train_and_evaluate(config, sys.argv[2])
+'''
+
+
+def test_sharded_seeds_match_single_device(tmp_path):
+  config = dict(obs='state', num_seeds=4, **TINY)
+  env = dict(os.environ, XLA_FLAGS='--xla_force_host_platform_device_count=4', JAX_PLATFORMS='cpu')
+  subprocess.run([sys.executable, '-c', SHARDED_SCRIPT, json.dumps(config), str(tmp_path / 'sharded')],
+                 check=True, env=env, cwd=ROOT)
+  train.train_and_evaluate(Config(**config), str(tmp_path / 'single'))
+  sharded, single = read_eval(tmp_path / 'sharded'), read_eval(tmp_path / 'single')
+  assert [r[:2] for r in sharded] == [r[:2] for r in single]
+  np.testing.assert_allclose([r[2] for r in sharded], [r[2] for r in single], rtol=1e-4, atol=1e-3)
+
+
+CLI = [sys.executable, os.path.join(ROOT, 'experiments', 'train.py')]
+
+
+@pytest.mark.parametrize('args, message', [
+    (['--task=cartpole-balance'], "invalid task='cartpole-balance'"),
+    (['--num_seeds=0'], 'invalid num_seeds=0'),
+    (['--env_steps=-5'], 'invalid env_steps=-5'),
+    (['--backend=brax'], "invalid backend='brax'"),
+    (['--planner=mppi'], "invalid planner='mppi'"),
+])
+def test_bad_flags_exit_with_one_line_and_write_nothing(tmp_path, args, message):
+  workdir = tmp_path / 'run'
+  result = subprocess.run(CLI + args + [f'--workdir={workdir}'], capture_output=True, text=True,
+                          cwd=ROOT, env=dict(os.environ, JAX_PLATFORMS='cpu'))
+  assert result.returncode != 0
+  lines = [l for l in result.stderr.strip().splitlines() if l.startswith('error:')]
+  assert len(lines) == 1 and message in lines[0], result.stderr
+  assert not workdir.exists()
+
+
+def test_workdir_that_is_a_file_is_rejected(tmp_path):
+  path = tmp_path / 'file'
+  path.write_text('x')
+  result = subprocess.run(CLI + [f'--workdir={path}'], capture_output=True, text=True, cwd=ROOT,
+                          env=dict(os.environ, JAX_PLATFORMS='cpu'))
+  assert result.returncode != 0
+  assert 'it is a file' in result.stderr.strip().splitlines()[-1]
+  assert path.read_text() == 'x'
