@@ -17,7 +17,7 @@ import orbax.checkpoint as ocp
 from ccem_jax.config import Config
 
 # Fields that may differ between a run and its resumption (they change neither the state nor its shapes).
-RESUMABLE_FIELDS = ('env_steps', 'eval_every', 'eval_episodes')
+RESUMABLE_FIELDS = ('env_steps', 'eval_episodes')
 
 
 class CheckpointError(RuntimeError):
