@@ -1,0 +1,243 @@
+"""The functional environment API shared by both backends, and the MJX one.
+
+One environment per call: `reset(key) -> EnvState`, `step(state, action) -> EnvState`, both pure and
+jittable for MJX; callers `vmap` over a flat batch (seeds x envs flattened into one axis, since nested
+vmap over MJX is known to break).
+
+Physics stepping reproduces dm_control's `Physics.step` (legacy_step=True): the data is always kept
+"forwarded" (positions, velocities and their sensors up to date with qpos/qvel), a sub-step finishes
+the dynamics of the current state (mj_step2: actuation, acceleration, constraint solve, acceleration
+sensors, Euler) and then refreshes position and velocity quantities (mj_step1). RK4 models (cartpole)
+take full steps and one mj_step1 at the end, as dm_control does.
+
+Non-finite actions cannot be caught by a raise inside jit. `MjxEnv.step` replaces a non-finite action
+by zeros and sets the sticky flag `EnvState.invalid`; `check_state` (host side, e.g. between training
+chunks) raises on it, and `check_action` raises on a bad action before it reaches either backend.
+"""
+from __future__ import annotations
+
+import abc
+from typing import Any
+
+import chex
+import flax.struct
+import jax
+import jax.numpy as jnp
+import mujoco
+from mujoco import mjx
+import numpy as np
+
+FRAME_STACK = 3  # RGB frames stacked into one pixel observation, oldest first.
+
+
+@flax.struct.dataclass
+class EnvState:
+  """State of one environment after `reset` or `step`.
+
+  obs:     (H, W, 9) uint8 stacked frames (oldest first, newest in the last 3 channels), or (D,) float32
+           (dm_control's observation dict flattened in its key order)
+  reward:  () float32, summed over the action repeat (0 at reset)
+  done:    () bool, True once `step` reaches `episode_length` env steps (time limit only)
+  step:    () int32 environment steps since reset
+  invalid: () bool, sticky: a non-finite action or physics state was seen since reset
+  data:    mjx.Data (MJX backend) or (S,) float64 numpy physics state (dmc backend)
+  """
+  obs: chex.Array
+  reward: chex.Array
+  done: chex.Array
+  step: chex.Array
+  invalid: chex.Array
+  data: Any
+
+
+def check_action(action, action_dim: int) -> np.ndarray:
+  """Host-side check of one action; returns it as float32 numpy.
+
+  Raises:
+    ValueError naming the shape or the non-finite values.
+  """
+  action = np.asarray(action, np.float32)
+  if action.shape != (action_dim,):
+    raise ValueError(f'invalid action shape {action.shape}: expected ({action_dim},)')
+  if not np.all(np.isfinite(action)):
+    raise ValueError(f'invalid action {action.tolist()}: all entries must be finite')
+  return action
+
+
+def check_state(state: EnvState) -> None:
+  """Host-side check of a (batched) EnvState; raises if any env saw a non-finite action or state."""
+  invalid = np.asarray(state.invalid)
+  if np.any(invalid):
+    raise ValueError(f'non-finite action or physics state in envs {np.flatnonzero(invalid).tolist()}')
+
+
+def action_to_ctrl(action, ctrl_range):
+  """Maps an action in [-1, 1]^A affinely onto the actuator ctrlrange (A, 2)."""
+  lower, upper = ctrl_range[:, 0], ctrl_range[:, 1]
+  return lower + (action + 1.0) * 0.5 * (upper - lower)
+
+
+# ------------------------------------------------------------------ physics (dm_control's step)
+def _step1(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+  """mj_step1: position- and velocity-dependent quantities and sensors."""
+  d = mjx.fwd_position(m, d)
+  d = mjx.sensor_pos(m, d)
+  d = mjx.fwd_velocity(m, d)
+  return mjx.sensor_vel(m, d)
+
+
+def _step2(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+  """mj_step2: actuation, acceleration, constraint solve, acceleration sensors, Euler integration."""
+  d = mjx.fwd_actuation(m, d)
+  d = mjx.fwd_acceleration(m, d)
+  # Same branch as mjx.forward: a model without constraint rows has qacc = qacc_smooth.
+  if d._impl.efc_J.size == 0:  # pylint: disable=protected-access
+    d = d.replace(qacc=d.qacc_smooth)
+  else:
+    d = mjx.solve(m, d)
+    d = mjx.sensor_acc(m, d)
+  return mjx.euler(m, d)
+
+
+def physics_step(m: mjx.Model, d: mjx.Data, n_sub_steps: int) -> mjx.Data:
+  """dm_control's `physics.step(n_sub_steps)` on forwarded data; returns forwarded data."""
+  if int(m.opt.integrator) == int(mujoco.mjtIntegrator.mjINT_RK4):
+    d = jax.lax.fori_loop(0, n_sub_steps, lambda _, d: mjx.step(m, d), d)
+    return _step1(m, d)
+  if int(m.opt.integrator) != int(mujoco.mjtIntegrator.mjINT_EULER):
+    raise ValueError(f'invalid integrator {m.opt.integrator}: allowed Euler or RK4')
+  return jax.lax.fori_loop(0, n_sub_steps, lambda _, d: _step1(m, _step2(m, d)), d)
+
+
+def penetrating(m: mjx.Model, d: mjx.Data) -> jax.Array:
+  """() bool: the pose of `d.qpos` has a contact (MuJoCo's ncon > 0; all geom margins are 0)."""
+  d = mjx.kinematics(m, d)
+  d = mjx.collision(m, d)
+  dist = d._impl.contact.dist  # pylint: disable=protected-access
+  return jnp.any(dist < 0) if dist.size else jnp.bool_(False)
+
+
+def forward(m: mjx.Model, d: mjx.Data) -> mjx.Data:
+  """dm_control's `after_reset` (mj_forward; ctrl is 0 so actuation is off as there)."""
+  return mjx.forward(m, d)
+
+
+# ------------------------------------------------------------------ task interface
+class MjxTask(abc.ABC):
+  """Physics, initial-state distribution, reward and observation of one dm_control task in MJX.
+
+  Subclasses set `domain`, `task`, `n_sub_steps` and implement the four methods; `build_model` reads
+  dm_control's own XML from the installed package and applies the changes MJX needs.
+  """
+  domain: str
+  task: str
+  n_sub_steps: int  # Physics steps per environment step (dm_control's n_sub_steps).
+
+  def __init__(self):
+    self.mj_model = self.build_model()
+
+  @abc.abstractmethod
+  def build_model(self) -> mujoco.MjModel:
+    """The MuJoCo model, from dm_control's XML plus the changes MJX needs."""
+
+  @abc.abstractmethod
+  def initialize(self, key: chex.PRNGKey, m: mjx.Model, d: mjx.Data) -> mjx.Data:
+    """dm_control's `initialize_episode` on `d` (reset data, forwarded at qpos0); not forwarded."""
+
+  @abc.abstractmethod
+  def reward(self, m: mjx.Model, d: mjx.Data) -> jax.Array:
+    """dm_control's `get_reward` on forwarded data: () float32."""
+
+  @abc.abstractmethod
+  def observation(self, m: mjx.Model, d: mjx.Data) -> jax.Array:
+    """dm_control's `get_observation`, flattened in its key order: (D,) float32."""
+
+
+# ------------------------------------------------------------------ the MJX environment
+class MjxEnv:
+  """One MJX environment as attributes plus pure `reset` / `step` (jit and vmap at the call site)."""
+
+  def __init__(self, task: MjxTask, *, name: str, obs: str, action_repeat: int,
+               episode_length: int, img_size: int):
+    self.task = name
+    self.obs_type = obs
+    self.action_repeat = action_repeat
+    self.episode_length = episode_length
+    self._task = task
+    self.mj_model = task.mj_model
+    self.mjx_model = mjx.put_model(self.mj_model)
+    mj_data = mujoco.MjData(self.mj_model)
+    mujoco.mj_forward(self.mj_model, mj_data)
+    self._data0 = mjx.put_data(self.mj_model, mj_data)  # dm_control's reset(): qpos0, forwarded.
+    self.action_dim = int(self.mj_model.nu)
+    self._ctrl_range = jnp.asarray(self.mj_model.actuator_ctrlrange, jnp.float32)
+    if obs == 'pixels':
+      from ccem_jax.envs.render import make_renderer  # pylint: disable=import-outside-toplevel
+      self._renderer = make_renderer(self.mj_model, height=img_size, width=img_size, camera=0)
+      self.obs_shape = (img_size, img_size, 3 * FRAME_STACK)
+      self.obs_dtype = jnp.uint8
+    else:
+      self._renderer = None
+      state_dim = jax.eval_shape(lambda d: task.observation(self.mjx_model, d), self._data0)
+      self.obs_shape = tuple(state_dim.shape)
+      self.obs_dtype = jnp.float32
+
+  def _frame(self, d: mjx.Data) -> jax.Array:
+    return self._renderer.rgb(self.mjx_model, d)
+
+  def reset(self, key: chex.PRNGKey) -> EnvState:
+    """A new episode from dm_control's initial-state distribution.
+
+    Args:
+      key: PRNG key (one env; vmap for a batch).
+    Returns:
+      EnvState with reward 0, done False, step 0.
+    """
+    typed = jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)
+    chex.assert_shape(key, () if typed else (2,))
+    m = self.mjx_model
+    d = forward(m, self._task.initialize(key, m, self._data0))
+    if self._renderer is None:
+      obs = self._task.observation(m, d).astype(jnp.float32)
+    else:
+      obs = jnp.tile(self._frame(d), (1, 1, FRAME_STACK))
+    return EnvState(obs=obs, reward=jnp.float32(0.0), done=jnp.bool_(False), step=jnp.int32(0),
+                    invalid=~_finite(d), data=d)
+
+  def step(self, state: EnvState, action: jax.Array) -> EnvState:
+    """`action_repeat` environment steps with the same action.
+
+    Args:
+      state: EnvState of one env.
+      action: (A,) float32 in [-1, 1], mapped onto the actuator ctrlrange. A non-finite action is
+        replaced by zeros and sets `invalid` (see module docstring).
+    Returns:
+      EnvState with the reward summed over the repeats and the last frame pushed onto the stack.
+    Raises:
+      ValueError (at trace time) if action is not of shape (action_dim,).
+    """
+    action = jnp.asarray(action)
+    if action.shape != (self.action_dim,):
+      raise ValueError(f'invalid action shape {action.shape}: expected ({self.action_dim},)')
+    m = self.mjx_model
+    action_ok = jnp.all(jnp.isfinite(action))
+    action = jnp.where(action_ok, action, 0.0).astype(jnp.float32)
+    d = state.data.replace(ctrl=action_to_ctrl(action, self._ctrl_range))
+
+    def env_step(d, _):
+      d = physics_step(m, d, self._task.n_sub_steps)
+      return d, self._task.reward(m, d)
+
+    d, rewards = jax.lax.scan(env_step, d, None, length=self.action_repeat)
+    if self._renderer is None:
+      obs = self._task.observation(m, d).astype(jnp.float32)
+    else:
+      obs = jnp.concatenate([state.obs[..., 3:], self._frame(d)], axis=-1)
+    t = state.step + self.action_repeat
+    return EnvState(obs=obs, reward=jnp.sum(rewards).astype(jnp.float32),
+                    done=t >= self.episode_length, step=t,
+                    invalid=state.invalid | ~action_ok | ~_finite(d), data=d)
+
+
+def _finite(d: mjx.Data) -> jax.Array:
+  return jnp.all(jnp.isfinite(d.qpos)) & jnp.all(jnp.isfinite(d.qvel))
