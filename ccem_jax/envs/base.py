@@ -155,7 +155,12 @@ class MjxTask(abc.ABC):
 
 # ------------------------------------------------------------------ the MJX environment
 class MjxEnv:
-  """One MJX environment as attributes plus pure `reset` / `step` (jit and vmap at the call site)."""
+  """One MJX environment as attributes plus pure `reset` / `step` (jit and vmap at the call site).
+
+  Attributes: task (name), obs_type, action_dim, obs_shape, obs_dtype, action_repeat,
+  episode_length, mj_model (mujoco.MjModel), mjx_model, mjx_task (reward / observation / initialize
+  on mjx.Data), init_data (mjx.Data of dm_control's reset(): qpos0, forwarded).
+  """
 
   def __init__(self, task: MjxTask, *, name: str, obs: str, action_repeat: int,
                episode_length: int, img_size: int):
@@ -163,12 +168,12 @@ class MjxEnv:
     self.obs_type = obs
     self.action_repeat = action_repeat
     self.episode_length = episode_length
-    self._task = task
+    self.mjx_task = task
     self.mj_model = task.mj_model
     self.mjx_model = mjx.put_model(self.mj_model)
     mj_data = mujoco.MjData(self.mj_model)
     mujoco.mj_forward(self.mj_model, mj_data)
-    self._data0 = mjx.put_data(self.mj_model, mj_data)  # dm_control's reset(): qpos0, forwarded.
+    self.init_data = mjx.put_data(self.mj_model, mj_data)  # dm_control's reset(): qpos0, forwarded.
     self.action_dim = int(self.mj_model.nu)
     self._ctrl_range = jnp.asarray(self.mj_model.actuator_ctrlrange, jnp.float32)
     if obs == 'pixels':
@@ -178,7 +183,7 @@ class MjxEnv:
       self.obs_dtype = jnp.uint8
     else:
       self._renderer = None
-      state_dim = jax.eval_shape(lambda d: task.observation(self.mjx_model, d), self._data0)
+      state_dim = jax.eval_shape(lambda d: task.observation(self.mjx_model, d), self.init_data)
       self.obs_shape = tuple(state_dim.shape)
       self.obs_dtype = jnp.float32
 
@@ -196,9 +201,9 @@ class MjxEnv:
     typed = jax.dtypes.issubdtype(key.dtype, jax.dtypes.prng_key)
     chex.assert_shape(key, () if typed else (2,))
     m = self.mjx_model
-    d = forward(m, self._task.initialize(key, m, self._data0))
+    d = forward(m, self.mjx_task.initialize(key, m, self.init_data))
     if self._renderer is None:
-      obs = self._task.observation(m, d).astype(jnp.float32)
+      obs = self.mjx_task.observation(m, d).astype(jnp.float32)
     else:
       obs = jnp.tile(self._frame(d), (1, 1, FRAME_STACK))
     return EnvState(obs=obs, reward=jnp.float32(0.0), done=jnp.bool_(False), step=jnp.int32(0),
@@ -225,12 +230,12 @@ class MjxEnv:
     d = state.data.replace(ctrl=action_to_ctrl(action, self._ctrl_range))
 
     def env_step(d, _):
-      d = physics_step(m, d, self._task.n_sub_steps)
-      return d, self._task.reward(m, d)
+      d = physics_step(m, d, self.mjx_task.n_sub_steps)
+      return d, self.mjx_task.reward(m, d)
 
     d, rewards = jax.lax.scan(env_step, d, None, length=self.action_repeat)
     if self._renderer is None:
-      obs = self._task.observation(m, d).astype(jnp.float32)
+      obs = self.mjx_task.observation(m, d).astype(jnp.float32)
     else:
       obs = jnp.concatenate([state.obs[..., 3:], self._frame(d)], axis=-1)
     t = state.step + self.action_repeat

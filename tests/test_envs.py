@@ -1,0 +1,169 @@
+"""Environment API tests: tolerance() vs dm_control, jit + vmap of reset/step, bad input, dmc shapes.
+
+Compiled functions are cached per task (`compiled`) and shared with tests/test_env_parity.py when
+both files run in one pytest process: MJX compiles take 5-30 s per function on CPU.
+"""
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from dm_control.utils import rewards as dm_rewards
+from mujoco import mjx
+
+from ccem_jax import config
+from ccem_jax.envs import check_action, check_state, make_env, rewards
+
+TASKS = tuple(config.TASKS)
+N_STEP = 8  # Batch of the vmapped step under test.
+N_RESET = 256  # Batch of the vmapped reset (>= 200 resets for the statistics of test_env_parity).
+
+
+@functools.lru_cache(maxsize=None)
+def compiled(task: str):
+  """(env, reset, step, set_state) for `task` with state obs; jitted and vmapped, cached.
+
+  set_state(qpos (B, nq), qvel (B, nv), ctrl (B, nu), mocap_pos (B, nmocap, 3), qacc_warmstart (B, nv))
+    -> (data, reward (B,), obs (B, D)) after mjx.forward, as dm_control's physics.forward().
+  """
+  env = make_env(task, 'mjx', 'state', episode_length=2 * config.TASKS[task].action_repeat)
+
+  def set_state(qpos, qvel, ctrl, mocap_pos, qacc_warmstart):
+    d = env.init_data.replace(qpos=qpos, qvel=qvel, ctrl=ctrl, mocap_pos=mocap_pos,
+                              qacc_warmstart=qacc_warmstart)
+    d = mjx.forward(env.mjx_model, d)
+    return d, env.mjx_task.reward(env.mjx_model, d), env.mjx_task.observation(env.mjx_model, d)
+
+  return env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step)), jax.jit(jax.vmap(set_state))
+
+
+@functools.lru_cache(maxsize=None)
+def reset_batch(task: str):
+  """EnvState of N_RESET resets of `task` from keys split off key(0)."""
+  _, reset, _, _ = compiled(task)
+  return jax.block_until_ready(reset(jax.random.split(jax.random.key(0), N_RESET)))
+
+
+# ------------------------------------------------------------------ tolerance
+@pytest.mark.parametrize('sigmoid', rewards.SIGMOIDS)
+@pytest.mark.parametrize('bounds,margin,value_at_margin', [
+    ((0.0, 0.0), 2.0, 0.1), ((-0.5, 1.0), 0.7, 0.3), ((10.0, float('inf')), 10.0, 0.0),
+    ((1.0, float('inf')), 0.5, 0.5), ((0.0, 0.06), 0.0, 0.1)])
+def test_tolerance_matches_dm_control(sigmoid, bounds, margin, value_at_margin):
+  if value_at_margin == 0 and sigmoid not in ('linear', 'quadratic', 'cosine'):
+    pytest.skip('dm_control allows value_at_margin=0 only for linear, quadratic, cosine')
+  x = np.linspace(-25.0, 25.0, 1001)
+  expected = dm_rewards.tolerance(x, bounds, margin, sigmoid, value_at_margin)
+  ours = jax.jit(lambda x: rewards.tolerance(x, bounds, margin, sigmoid, value_at_margin))(x)
+  np.testing.assert_allclose(np.asarray(ours), expected, atol=1e-6)
+
+
+def test_tolerance_hand_values():
+  # Inside the bounds 1; at distance == margin exactly value_at_margin; linear halfway 1 - 0.5 * 0.9.
+  np.testing.assert_allclose(rewards.tolerance(jnp.array([0.3, 1.5]), (0, 0.5), 1.0), [1.0, 0.1],
+                             rtol=1e-6)
+  np.testing.assert_allclose(rewards.tolerance(0.5, margin=1.0, sigmoid='linear'), 0.55, rtol=1e-6)
+  np.testing.assert_allclose(rewards.tolerance(-1.0, margin=1.0, value_at_margin=0,
+                                               sigmoid='quadratic'), 0.0)
+  with pytest.raises(ValueError, match='gaussian, hyperbolic'):
+    rewards.tolerance(1.0, margin=1.0, sigmoid='nope')
+
+
+# ------------------------------------------------------------------ bad input
+@pytest.mark.parametrize('kwargs,match', [
+    (dict(task='cartpole-balance'), 'finger-spin, cartpole-swingup'),
+    (dict(task='finger-spin', backend='brax'), 'mjx, dmc'),
+    (dict(task='finger-spin', obs='depth'), 'pixels, state'),
+    (dict(task='finger-spin', episode_length=999), 'multiple of the action repeat 2'),
+])
+def test_make_env_rejects_bad_values(kwargs, match):
+  with pytest.raises(ValueError, match=match):
+    make_env(**kwargs)
+
+
+def test_wrong_action_shape_raises_at_trace_time():
+  env, _, _, _ = compiled('reacher-easy')
+  state = jax.tree.map(lambda x: x[0], reset_batch('reacher-easy'))
+  with pytest.raises(ValueError, match=r'\(3,\): expected \(2,\)'):
+    jax.jit(env.step)(state, jnp.zeros(3))
+
+
+def test_check_action_and_check_state():
+  np.testing.assert_array_equal(check_action([0.5, -1.0], 2), np.float32([0.5, -1.0]))
+  with pytest.raises(ValueError, match='nan'):
+    check_action([0.5, np.nan], 2)
+  with pytest.raises(ValueError, match=r'expected \(2,\)'):
+    check_action([0.5], 2)
+
+
+def test_nonfinite_action_sets_invalid_and_is_not_applied():
+  env, _, step, _ = compiled('reacher-easy')
+  state = jax.tree.map(lambda x: x[:N_STEP], reset_batch('reacher-easy'))
+  action = jnp.zeros((N_STEP, env.action_dim)).at[3, 1].set(jnp.nan)
+  next_state = step(state, action)
+  np.testing.assert_array_equal(np.asarray(next_state.invalid), np.arange(N_STEP) == 3)
+  # Env 3 got the zero action instead: same physics as an explicit zero action.
+  zero_state = step(state, jnp.zeros((N_STEP, env.action_dim)))
+  np.testing.assert_array_equal(np.asarray(next_state.obs[3]), np.asarray(zero_state.obs[3]))
+  assert np.all(np.isfinite(np.asarray(next_state.obs)))
+  with pytest.raises(ValueError, match=r'envs \[3\]'):
+    check_state(next_state)
+  check_state(zero_state)
+
+
+# ------------------------------------------------------------------ jit + vmap
+@pytest.mark.parametrize('task', TASKS)
+def test_reset_and_step_jit_vmap_no_nan(task):
+  env, _, step, _ = compiled(task)
+  state = jax.tree.map(lambda x: x[:N_STEP], reset_batch(task))
+  assert state.obs.shape == (N_STEP, *env.obs_shape) and state.obs.dtype == jnp.float32
+  np.testing.assert_array_equal(np.asarray(state.step), 0)
+  actions = jax.random.uniform(jax.random.key(1), (2, N_STEP, env.action_dim), minval=-1, maxval=1)
+  for t in range(2):  # episode_length = 2 agent steps: done on the second.
+    state = step(state, actions[t])
+    np.testing.assert_array_equal(np.asarray(state.step), (t + 1) * env.action_repeat)
+    np.testing.assert_array_equal(np.asarray(state.done), t == 1)
+    for leaf in (state.obs, state.reward, state.data.qpos, state.data.qvel):
+      assert np.all(np.isfinite(np.asarray(leaf))), task
+    assert not np.any(np.asarray(state.invalid))
+    # Rewards of every task are in [0, 1] per env step.
+    assert np.all((np.asarray(state.reward) >= 0) & (np.asarray(state.reward) <= env.action_repeat))
+  assert state.reward.shape == (N_STEP,) and state.reward.dtype == jnp.float32
+
+
+def test_step_does_not_retrace():
+  env, _, step, _ = compiled('reacher-easy')
+  state = jax.tree.map(lambda x: x[:N_STEP], reset_batch('reacher-easy'))
+  action = jnp.zeros((N_STEP, env.action_dim))
+  step(state, action)
+  size = step._cache_size()  # pylint: disable=protected-access
+  step(step(state, action), action)
+  assert step._cache_size() == size  # pylint: disable=protected-access
+
+
+# ------------------------------------------------------------------ dmc backend
+@pytest.mark.parametrize('task', TASKS)
+def test_dmc_backend_matches_mjx_shapes(task):
+  env, _, _, _ = compiled(task)
+  dmc = make_env(task, 'dmc', 'state', seed=0, episode_length=2 * env.action_repeat)
+  assert (dmc.action_dim, dmc.obs_shape, dmc.obs_dtype) == (env.action_dim, env.obs_shape,
+                                                             env.obs_dtype)
+  state = dmc.reset()
+  assert state.obs.shape == env.obs_shape and state.obs.dtype == np.float32
+  state = dmc.step(state, np.zeros(dmc.action_dim))
+  state = dmc.step(state, np.ones(dmc.action_dim))
+  assert bool(state.done) and int(state.step) == 2 * env.action_repeat
+  assert state.reward.dtype == np.float32 and 0 <= state.reward <= env.action_repeat
+  with pytest.raises(ValueError, match='finite'):
+    dmc.step(state, np.full(dmc.action_dim, np.inf))
+
+
+def test_dmc_pixels_shape_and_stack():
+  dmc = make_env('cartpole-swingup', 'dmc', 'pixels', seed=0)
+  state = dmc.reset()
+  assert state.obs.shape == (84, 84, 9) and state.obs.dtype == np.uint8
+  np.testing.assert_array_equal(state.obs[..., :3], state.obs[..., 6:])  # First frame repeated.
+  next_state = dmc.step(state, np.ones(1))
+  np.testing.assert_array_equal(next_state.obs[..., :6], state.obs[..., 3:])  # Oldest dropped.
+  assert not np.array_equal(next_state.obs[..., 6:], state.obs[..., 6:])  # The cart moved.
