@@ -31,9 +31,9 @@ def dm_states(domain, task, n_states, seed=0, steps=30):
   rng = np.random.default_rng(seed)
   spec = env.action_spec()
   qpos, qvel, rgbs, segs = [], [], [], []
-  for k in range(n_states):
-    env.reset()
-    for _ in range(steps * (k + 1)):
+  env.reset()  # One episode: some tasks (reacher) move model constants on reset.
+  for _ in range(n_states):
+    for _ in range(steps):
       env.step(rng.uniform(spec.minimum, spec.maximum))
     physics = env.physics
     physics.forward()

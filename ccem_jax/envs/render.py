@@ -24,7 +24,10 @@ models (MuJoCo's classic OpenGL renderer with default `mjvOption`), without Open
 * Skybox: the builtin 'gradient' skybox computed per ray from its elevation with MuJoCo's sigmoid
   `interp` (rgb1 at the zenith, rgb2 at the nadir), plus the mean of its random marks.
 
-Not reproduced (BUILD_NOTES.md lists each): floor reflections, multisample anti-aliasing,
+* Reflections in the (one) reflective plane: a mirrored ray per pixel, shaded without shadows
+  and with rgba scaled by the reflectance, added to the plane's colour (MuJoCo's stencil pass).
+
+Not reproduced (BUILD_NOTES.md lists each): multisample anti-aliasing,
 tessellation of curved surfaces, per-vertex (Gouraud) interpolation of lighting, haze, the 1-texel
 edge marks of the checker and 2-D textures on geoms other than planes.
 """
@@ -350,7 +353,8 @@ def _frame_from_z(z: jax.Array) -> jax.Array:
 
 
 def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
-                  camera: Union[int, str] = 0, shadows: bool = True) -> Renderer:
+                  camera: Union[int, str] = 0, shadows: bool = True,
+                  reflections: bool = True) -> Renderer:
   """Precomputes every per-model constant and returns pure, jittable render functions.
 
   Args:
@@ -359,6 +363,8 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
     height, width: image size in pixels.
     camera: camera id or name (dm_control's camera_id).
     shadows: cast shadow rays for lights with castshadow (as MuJoCo's default rendering).
+    reflections: mirror the scene in the reflective floor (as MuJoCo's default rendering); one
+      more ray per pixel.
   Returns:
     Renderer with rgb(model, data) -> (height, width, 3) uint8 and segmentation(model, data) ->
     (height, width) int32, both for one environment (vmap over data for a batch).
@@ -399,18 +405,31 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
   # Order in which [geoms, sites, tendons] poses are concatenated -> object order.
   pose_order = jnp.asarray(np.argsort(np.concatenate([geom_sel, site_sel, tendon_sel])))
 
-  # Textured planes: checker colours and texgen scale per object (zero scale = untextured).
+  # Textured planes: checker colours, texgen scale and offset per object (scale 0 = untextured).
+  # Measured on MuJoCo 4.0.1 renders: texture coordinates start at the plane's (-x, +y) corner,
+  # s = texrepeat_x (x + size_x) / 2, t = texrepeat_y (size_y - y) / 2 (divided by size when not
+  # texuniform), and an infinite plane (size 0) behaves as size 1.
   checker1 = np.ones((n_obj, 3), np.float32)
   checker2 = np.ones((n_obj, 3), np.float32)
   tex_scale = np.zeros((n_obj, 2), np.float32)
+  tex_offset = np.zeros((n_obj, 2), np.float32)
+  reflectance = np.zeros(n_obj, np.float32)
   for i, ob in enumerate(objects):
-    if ob['texid'] >= 0 and ob['type'] == PLANE:
+    if ob['type'] != PLANE or ob['matid'] < 0:
+      continue
+    if not reflectance.any():  # MuJoCo's mjr_render allows one reflective geom.
+      reflectance[i] = mj_model.mat_reflectance[ob['matid']] if reflections else 0.0
+    if ob['texid'] >= 0:
       checker1[i], checker2[i] = _checker_colors(mj_model, ob['texid'])
+      extent_xy = np.where(ob['size'][:2] > 0, ob['size'][:2], 1.0)
       repeat = np.asarray(mj_model.mat_texrepeat[ob['matid']], np.float32)
       if not mj_model.mat_texuniform[ob['matid']]:
-        repeat = repeat / np.where(ob['size'][:2] > 0, ob['size'][:2], 1.0)
+        repeat = repeat / extent_xy
       tex_scale[i] = 0.5 * repeat
-  checker1, checker2, tex_scale = map(jnp.asarray, (checker1, checker2, tex_scale))
+      tex_offset[i] = extent_xy
+  checker1, checker2, tex_scale, tex_offset, reflectance = map(
+      jnp.asarray, (checker1, checker2, tex_scale, tex_offset, reflectance))
+  any_reflective = bool(np.any(np.asarray(reflectance) > 0))
 
   sky1, sky2, sky_mark, sky_density = map(jnp.asarray, _skybox_params(mj_model))
 
@@ -528,80 +547,105 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
     base = jnp.floor(255.0 * (alpha * sky1 + (1.0 - alpha) * sky2)) / 255.0
     return (1.0 - sky_density) * base + sky_density * sky_mark
 
-  def rgb(mjx_model, data) -> jax.Array:
-    """Colour image (H, W, 3) uint8 of one environment state."""
-    del mjx_model  # Every model constant was read in make_renderer.
-    chex.assert_shape(data.cam_xpos, (mj_model.ncam, 3))
-    origin, dirs, (pos, mat, size), obj, t, hit = trace(data)
-    if n_obj == 0:
-      color = sky_color(dirs)
-      return jnp.round(255.0 * color).reshape(height, width, 3).astype(jnp.uint8)
-
-    # Surface point, local coordinates and normal of the nearest hit.
-    t_safe = jnp.where(hit, t, 0.0)
-    point = origin + t_safe[:, None] * dirs
+  def surface(origins, dirs, t, obj, poses):
+    """Hit point (P, 3), unit normal facing the ray (P, 3) and albedo (P, 3) of the nearest hits."""
+    pos, mat, size = poses
+    point = origins + t[:, None] * dirs
     r_hit = mat[obj]  # (P, 3, 3)
     p_local = jnp.einsum('pj,pji->pi', point - pos[obj], r_hit)
-    n_local = local_normal(obj_type[obj], p_local, size[obj])
-    normal = jnp.einsum('pij,pj->pi', r_hit, n_local)
-    view = -dirs  # Unit vector from the surface to the eye.
-    facing = jnp.sum(normal * view, -1, keepdims=True)
-    normal = jnp.where(facing < 0, -normal, normal)  # Planes are seen from both sides.
-
-    # Albedo: material / rgba colour, modulated by the procedural checker on textured planes.
-    scale = tex_scale[obj]
-    s = scale[:, 0] * p_local[:, 0] - 0.5
-    tt = -scale[:, 1] * p_local[:, 1] - 0.5
-    footprint = t_safe * pixel_angle / jnp.maximum(jnp.abs(facing[:, 0]), 0.05)
+    normal = jnp.einsum('pij,pj->pi', r_hit, local_normal(obj_type[obj], p_local, size[obj]))
+    facing = jnp.sum(normal * dirs, -1, keepdims=True)
+    normal = jnp.where(facing > 0, -normal, normal)  # Planes are seen from both sides.
+    # Procedural checker on textured planes, box-filtered over the pixel footprint.
+    scale, offset = tex_scale[obj], tex_offset[obj]
+    s = scale[:, 0] * (p_local[:, 0] + offset[:, 0])
+    tt = scale[:, 1] * (offset[:, 1] - p_local[:, 1])
+    footprint = t * pixel_angle / jnp.maximum(jnp.abs(facing[:, 0]), 0.05)
     sign = (_square_wave_filtered(s, jnp.abs(scale[:, 0]) * footprint) *
             _square_wave_filtered(tt, jnp.abs(scale[:, 1]) * footprint))[:, None]
     c1, c2 = checker1[obj], checker2[obj]
-    texture = 0.5 * (c1 + c2) + 0.5 * (c1 - c2) * sign
-    textured = (scale[:, :1] != 0)
-    albedo = obj_rgb[obj] * jnp.where(textured, texture, 1.0)
+    texture = jnp.where(scale[:, :1] != 0, 0.5 * (c1 + c2) + 0.5 * (c1 - c2) * sign, 1.0)
+    return point, normal, obj_rgb[obj] * texture
 
+  def shade(data, point, normal, view, obj, albedo, poses, cast_shadows):
+    """OpenGL fixed-function colour (P, 3), unclamped, split as (rgba-scaled part, specular).
+
+    view: (P, 3) unit vectors from the surface towards the viewer. The split lets reflections
+    scale only the rgba-dependent part, as MuJoCo's renderGeomReflection does.
+    """
     spec_mat = obj_spec[obj][:, None]
     shininess = obj_shin[obj][:, None]
 
     def lit(l_dir, amb, dif, spc, factor, visible):
-      """One light's fixed-function term: unit direction to the light l_dir (P, 3), spot and
-      attenuation factor (P, 1), shadow visibility (P, 1) (shadows keep only the ambient term)."""
+      """One light: unit direction to the light l_dir (P, 3), spot and attenuation factor (P, 1),
+      shadow visibility (P, 1) (in shadow only the ambient term stays)."""
       n_dot_l = jnp.sum(normal * l_dir, -1, keepdims=True)
       half = l_dir + view
       half = half / jnp.maximum(jnp.linalg.norm(half, axis=-1, keepdims=True), _EPS)
       n_dot_h = jnp.maximum(jnp.sum(normal * half, -1, keepdims=True), 0.0)
       specular = jnp.where(n_dot_l > 0, n_dot_h ** shininess, 0.0) * spec_mat * spc
-      return factor * (amb * albedo +
-                       visible * (dif * jnp.maximum(n_dot_l, 0.0) * albedo + specular))
+      diffuse = amb + visible * dif * jnp.maximum(n_dot_l, 0.0)
+      return factor * diffuse * albedo, factor * visible * specular
 
-    color = obj_emis[obj][:, None] * albedo
+    terms = [(obj_emis[obj][:, None] * albedo, 0.0)]
     if head_on:
       forward = -data.cam_xmat[camera][:, 2].astype(jnp.float32)
-      color = color + lit(jnp.broadcast_to(-forward, dirs.shape), jnp.asarray(head.ambient),
-                          jnp.asarray(head.diffuse), jnp.asarray(head.specular), 1.0, 1.0)
+      terms.append(lit(jnp.broadcast_to(-forward, point.shape), jnp.asarray(head.ambient),
+                       jnp.asarray(head.diffuse), jnp.asarray(head.specular), 1.0, 1.0))
     l_pos, l_dir = light_poses(data)
     for k in range(len(lights)):
       if l_directional[k]:
-        to_light = jnp.broadcast_to(-l_dir[k], dirs.shape)
-        dist = jnp.full((dirs.shape[0], 1), 1e6)
-        factor = jnp.ones((dirs.shape[0], 1))
+        to_light = jnp.broadcast_to(-l_dir[k], point.shape)
+        dist = jnp.full((point.shape[0], 1), _NO_HIT)
+        factor = 1.0
       else:
         delta = l_pos[k] - point
         dist = jnp.linalg.norm(delta, axis=-1, keepdims=True)
         to_light = delta / jnp.maximum(dist, _EPS)
         cos_angle = jnp.sum(-to_light * l_dir[k], -1, keepdims=True)
-        spot = jnp.where(cos_angle >= l_cos_cutoff[k], jnp.maximum(cos_angle, 0.0) ** l_exponent[k],
-                         0.0)
+        spot = jnp.where(cos_angle >= l_cos_cutoff[k],
+                         jnp.maximum(cos_angle, 0.0) ** l_exponent[k], 0.0)
         att = l_att[k]
         factor = spot / (att[0] + att[1] * dist + att[2] * dist * dist)
       visible = 1.0
-      if l_shadow[k]:
-        shadow_origin = point + _SHADOW_BIAS * normal
-        t_shadow = jnp.min(intersect_all(shadow_origin, to_light, pos, mat, size), -1)
+      if cast_shadows and l_shadow[k]:
+        t_shadow = jnp.min(intersect_all(point + _SHADOW_BIAS * normal, to_light, *poses), -1)
         visible = (t_shadow[:, None] >= dist).astype(jnp.float32)
-      color = color + lit(to_light, l_amb[k], l_dif[k], l_spec[k], factor, visible)
+      terms.append(lit(to_light, l_amb[k], l_dif[k], l_spec[k], factor, visible))
+    return sum(a for a, _ in terms), sum(b for _, b in terms)
 
-    color = jnp.where(hit[:, None], jnp.clip(color, 0.0, 1.0), sky_color(dirs))
+  def rgb(mjx_model, data) -> jax.Array:
+    """Colour image (H, W, 3) uint8 of one environment state."""
+    del mjx_model  # Every model constant was read in make_renderer.
+    chex.assert_shape(data.cam_xpos, (mj_model.ncam, 3))
+    origin, dirs, poses, obj, t, hit = trace(data)
+    if n_obj == 0:
+      return jnp.round(255.0 * sky_color(dirs)).reshape(height, width, 3).astype(jnp.uint8)
+    origins = jnp.broadcast_to(origin, dirs.shape)
+    t = jnp.where(hit, t, 0.0)
+    point, normal, albedo = surface(origins, dirs, t, obj, poses)
+    diffuse, specular = shade(data, point, normal, -dirs, obj, albedo, poses, True)
+    color = jnp.clip(diffuse + specular, 0.0, 1.0)
+
+    if any_reflective:
+      # MuJoCo draws the scene mirrored in the reflective plane (clipped to its front, lights
+      # mirrored too, no shadows, rgba scaled by reflectance) and adds the plane on top.
+      refl = reflectance[obj][:, None]
+      mirror_dirs = dirs - 2.0 * jnp.sum(dirs * normal, -1, keepdims=True) * normal
+      mirror_origins = point + _SHADOW_BIAS * normal
+      t_all = intersect_all(mirror_origins, mirror_dirs, *poses)
+      t_all = jnp.where(reflectance[None, :] > 0, _NO_HIT, t_all)  # Not the mirror itself.
+      m_obj = jnp.argmin(t_all, -1)
+      m_t = jnp.min(t_all, -1)
+      m_hit = (m_t < _NO_HIT) & (refl[:, 0] > 0)
+      m_point, m_normal, m_albedo = surface(mirror_origins, mirror_dirs,
+                                            jnp.where(m_hit, m_t, 0.0), m_obj, poses)
+      m_diffuse, m_specular = shade(data, m_point, m_normal, -mirror_dirs, m_obj,
+                                    m_albedo * refl, poses, False)
+      mirrored = jnp.clip(m_diffuse + m_specular, 0.0, 1.0)
+      color = jnp.clip(color + jnp.where(m_hit[:, None], mirrored, 0.0), 0.0, 1.0)
+
+    color = jnp.where(hit[:, None], color, sky_color(dirs))
     return jnp.round(255.0 * color).reshape(height, width, 3).astype(jnp.uint8)
 
   return Renderer(rgb=rgb, segmentation=segmentation, height=height, width=width)
