@@ -158,11 +158,13 @@ class ReacherEasy(base.MjxTask):
     xml, assets = importlib.import_module('dm_control.suite.reacher').get_model_and_assets()
     spec = mujoco.MjSpec.from_string(xml, include=assets)
     old = spec.geom('target')
-    fields = dict(type=old.type, size=np.array(old.size), pos=np.array(old.pos),
-                  material=old.material, contype=old.contype, conaffinity=old.conaffinity,
-                  rgba=np.array(old.rgba), group=old.group)
+    fields = dict(type=old.type, size=np.array(old.size), material=old.material,
+                  contype=old.contype, conaffinity=old.conaffinity, rgba=np.array(old.rgba),
+                  group=old.group)
+    pos = np.array(old.pos)
     spec.delete(old)
-    mocap = spec.worldbody.add_body(name='target', mocap=True)
+    # mocap_pos then equals dm_control's geom_pos['target'].
+    mocap = spec.worldbody.add_body(name='target', mocap=True, pos=pos)
     mocap.add_geom(name='target', **fields)
     model = spec.compile()
     model.geom('target').size[0] = self._TARGET_SIZE
