@@ -1,0 +1,301 @@
+"""The learner of ccem_jax/agent.py: which parameters each loss moves, learning on a fixed batch,
+no retracing, seeds as a vmap, EMA targets, variant switches; and the random-shift augmentation."""
+import functools
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from ccem_jax.agent import make_agent
+from ccem_jax.augment import augment, random_shift
+from ccem_jax.config import Config
+from ccem_jax.networks import make_networks
+from ccem_jax.replay import Batch
+
+H, B, OBS_DIM, ACTION_DIM = 3, 8, 5, 2
+TINY = dict(obs='state', latent_dim=8, mlp_dim=32, enc_dim=32, num_channels=4, horizon=H,
+            batch_size=B)
+
+
+def _config(**overrides):
+  return Config(**{**TINY, **overrides})
+
+
+def _batch(key, obs_shape=(OBS_DIM,), horizon=H, batch_size=B):
+  key_obs, key_action, key_reward = jax.random.split(key, 3)
+  if len(obs_shape) == 3:
+    obs = jax.random.randint(key_obs, (horizon + 1, batch_size) + obs_shape, 0, 256).astype(jnp.uint8)
+  else:
+    obs = jax.random.normal(key_obs, (horizon + 1, batch_size) + obs_shape)
+  return Batch(obs=obs,
+               action=jax.random.uniform(key_action, (horizon, batch_size, ACTION_DIM),
+                                         minval=-1.0, maxval=1.0),
+               reward=jax.random.uniform(key_reward, (horizon, batch_size)),
+               weights=jnp.ones((batch_size,)),
+               indices=jnp.arange(batch_size, dtype=jnp.int32))
+
+
+TRACES = []  # Shapes seen by the encoder of every agent built by `_agent`, one entry per trace.
+
+
+@functools.lru_cache(maxsize=None)
+def _agent(config, obs_shape=(OBS_DIM,)):
+  """One agent (hence one compilation of its update) per config for the whole file; its encoder
+  records each trace in TRACES."""
+  nets = make_networks(config, obs_shape, ACTION_DIM)
+  def encode(p, obs):
+    TRACES.append(obs.shape)
+    return nets.encode(p, obs)
+  return make_agent(config, nets._replace(encode=encode))
+
+
+@functools.lru_cache(maxsize=None)
+def _jitted_losses(config):
+  return jax.jit(_agent(config).losses)
+
+
+def _perturbed(params, key):
+  """Params with every leaf (zero last layers and W included) moved off zero, so no gradient
+  vanishes by initialisation alone."""
+  leaves, treedef = jax.tree.flatten(params)
+  keys = jax.random.split(key, len(leaves))
+  return jax.tree.unflatten(
+      treedef, [x + 0.1 * jax.random.normal(k, x.shape) for x, k in zip(leaves, keys)])
+
+
+def _moved(grads):
+  """Top-level parameter groups with any non-zero gradient."""
+  return {name for name, sub in grads.items()
+          if any(bool(jnp.any(leaf != 0)) for leaf in jax.tree.leaves(sub))}
+
+
+ALL = {'encoder', 'dynamics', 'reward', 'q1', 'q2', 'policy', 'inverse', 'action_encoder',
+       'contrastive_w'}
+
+
+@pytest.fixture(scope='module')
+def setup():
+  config = _config()
+  agent = _agent(config)
+  state = agent.init(jax.random.PRNGKey(0))
+  params = _perturbed(state.params, jax.random.PRNGKey(1))
+  return config, agent, state, params, _batch(jax.random.PRNGKey(2))
+
+
+COMPONENTS = ('policy_loss', 'inverse_loss', 'contrastive_loss', 'consistency_loss', 'reward_loss',
+              'value_loss', 'intrinsic_reward_mean', 'total')
+
+
+@pytest.fixture(scope='module')
+def component_grads(setup):
+  """{component: grads} of every component, jax.grad of each taken separately (rows of jacrev)."""
+  _, agent, state, params, batch = setup
+  def components(p):
+    out = agent.losses(p, state, batch, jax.random.PRNGKey(3))
+    return jnp.stack([out[name] for name in COMPONENTS])
+  jacobian = jax.jit(jax.jacrev(components))(params)
+  return {name: jax.tree.map(lambda g, i=i: g[i], jacobian) for i, name in enumerate(COMPONENTS)}
+
+
+@pytest.mark.parametrize('loss, groups', [
+    ('policy_loss', {'policy'}),
+    ('inverse_loss', {'encoder', 'inverse'}),
+    ('contrastive_loss', {'encoder', 'action_encoder', 'contrastive_w'}),
+    ('consistency_loss', {'encoder', 'dynamics'}),
+    ('reward_loss', {'encoder', 'dynamics', 'reward'}),
+    ('value_loss', {'encoder', 'dynamics', 'q1', 'q2'}),
+    ('intrinsic_reward_mean', set()),  # Eq. 3 has no gradient.
+    ('total', ALL),
+])
+def test_each_loss_moves_exactly_its_parameters(component_grads, loss, groups):
+  assert _moved(component_grads[loss]) == groups
+
+
+def test_jacobian_rows_equal_separate_grads(setup, component_grads):
+  # The jacrev rows used above are the plain jax.grad of each component (checked for one).
+  _, agent, state, params, batch = setup
+  grads = jax.jit(jax.grad(
+      lambda p: agent.losses(p, state, batch, jax.random.PRNGKey(3))['policy_loss']))(params)
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8), grads,
+               component_grads['policy_loss'])
+
+
+def test_contrastive_gradient_into_encoder_is_scaled_by_lr_ratio(setup):
+  # The encoder's share of Eq. 11 is scaled by contrastive_lr / lr = 1e-5 / 3e-4 = 1/30.
+  config, agent, state, params, batch = setup
+  same_lr = _agent(_config(contrastive_lr=config.lr))
+  def grad_of(a):
+    return jax.jit(jax.grad(
+        lambda p: a.losses(p, state, batch, jax.random.PRNGKey(3))['contrastive_loss']))(params)
+  scaled, unscaled = grad_of(agent), grad_of(same_lr)
+  for g_s, g_u in zip(jax.tree.leaves(scaled['encoder']), jax.tree.leaves(unscaled['encoder'])):
+    np.testing.assert_allclose(g_s, g_u / 30.0, rtol=1e-5, atol=1e-10)
+  for g_s, g_u in zip(jax.tree.leaves(scaled['contrastive_w']),
+                      jax.tree.leaves(unscaled['contrastive_w'])):
+    np.testing.assert_allclose(g_s, g_u, rtol=1e-5, atol=1e-8)
+
+
+def test_intrinsic_reward_in_q_target_only_with_curiosity(setup):
+  # Same params and batch; planner 'values' is the ccem score without r_i (Eq. 4 without r_i).
+  config, _, state, params, batch = setup
+  key = jax.random.PRNGKey(3)
+  on = _jitted_losses(config)(params, state, batch, key)
+  off = _jitted_losses(_config(planner='values'))(params, state, batch, key)
+  assert float(on['intrinsic_reward_mean']) > 0.0
+  assert float(off['intrinsic_reward_mean']) == 0.0
+  assert float(on['value_loss']) != pytest.approx(float(off['value_loss']))
+  np.testing.assert_allclose(on['reward_loss'], off['reward_loss'])
+  np.testing.assert_allclose(on['consistency_loss'], off['consistency_loss'])
+
+
+@pytest.mark.parametrize('clock, env_step, decay_factor', [
+    ('env_step', 100_000, math.exp(-1.0)), ('env_step', 0, 1.0), ('update_step', 100_000, 1.0)])
+def test_intrinsic_reward_max_is_c_decay_max_extrinsic(clock, env_step, decay_factor):
+  # max_intrinsic starts at 1e-6, so the batch raises it to its own largest error: that sample's
+  # normalised reward is C e^{-alpha E_t} * r_e^max exactly, with C = 0.2 (cartpole) and alpha = 1e-5.
+  config = _config(intrinsic_decay_clock=clock)
+  state = _agent(config).init(jax.random.PRNGKey(0)).replace(env_step=jnp.int32(env_step))
+  batch = _batch(jax.random.PRNGKey(2))
+  batch = batch.replace(reward=batch.reward.at[0, 0].set(1.5))
+  out = _jitted_losses(config)(state.params, state, batch, jax.random.PRNGKey(3))
+  np.testing.assert_allclose(out['max_extrinsic'], 1.5)
+  np.testing.assert_allclose(out['intrinsic_reward_max'], 0.2 * decay_factor * 1.5, rtol=1e-5)
+
+
+def test_update_reduces_every_loss_on_a_fixed_batch():
+  agent = _agent(_config())
+  state = agent.init(jax.random.PRNGKey(0))
+  batch = _batch(jax.random.PRNGKey(2))
+  history = []
+  for i in range(100):
+    state, metrics = agent.update(state, batch, jax.random.PRNGKey(10 + i))
+    history.append(metrics)
+  first, last = history[0], history[-1]
+  # The consistency target (EMA encoder) moves with the encoder, so it falls the least.
+  for name, factor in (('value_loss', 0.5), ('reward_loss', 0.5), ('inverse_loss', 0.8),
+                       ('consistency_loss', 0.85)):
+    assert float(last[name]) < factor * float(first[name]), name
+  np.testing.assert_allclose(first['contrastive_loss'], math.log(B), rtol=1e-6)  # W = 0 at init.
+  # contrastive_lr = 1e-5 moves W and g_psi slowly: about 0.01 in 100 steps.
+  assert float(last['contrastive_loss']) < math.log(B) - 0.005
+  assert float(first['policy_loss']) == 0.0  # Q's last layer is zero at init.
+  assert float(last['policy_loss']) < -0.1  # Q has learned positive rewards; pi climbs it.
+  assert int(state.update_step) == 100
+  assert all(np.isfinite(float(m['grad_norm'])) for m in history)
+
+
+def test_second_update_does_not_retrace():
+  agent = _agent(_config())
+  state = agent.init(jax.random.PRNGKey(0))
+  state, _ = agent.update(state, _batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
+  after_first = len(TRACES)
+  assert after_first > 0
+  state = state.replace(env_step=jnp.asarray(1234, jnp.int32))  # As the loop sets it.
+  state, _ = agent.update(state, _batch(jax.random.PRNGKey(3)), jax.random.PRNGKey(4))
+  assert len(TRACES) == after_first
+
+
+def test_vmap_over_seeds_equals_separate_updates():
+  agent = _agent(_config())
+  keys_init = jax.random.split(jax.random.PRNGKey(0), 3)
+  keys_update = jax.random.split(jax.random.PRNGKey(1), 3)
+  batches = jax.vmap(_batch)(jax.random.split(jax.random.PRNGKey(2), 3))
+  states, metrics = jax.vmap(agent.update)(jax.vmap(agent.init)(keys_init), batches, keys_update)
+  for i in range(3):
+    state_i, metrics_i = agent.update(agent.init(keys_init[i]),
+                                      jax.tree.map(lambda x: x[i], batches), keys_update[i])
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a[i], b, rtol=1e-4, atol=1e-6),
+                 (states.params, states.target_params, metrics), (state_i.params,
+                                                                  state_i.target_params, metrics_i))
+
+
+def test_ema_targets_follow_their_schedules():
+  config = _config()
+  agent = _agent(config)
+  state0 = agent.init(jax.random.PRNGKey(0))
+  state1, _ = agent.update(state0, _batch(jax.random.PRNGKey(1)), jax.random.PRNGKey(2))
+  for name in ('encoder', 'q1', 'q2'):  # Step 0: both targets move by tau towards the new params.
+    expected = optax.incremental_update(state1.params[name], state0.target_params[name], 0.01)
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-8),
+                 state1.target_params[name], expected)
+  state2, _ = agent.update(state1, _batch(jax.random.PRNGKey(3)), jax.random.PRNGKey(4))
+  # Step 1: the encoder target moves every step, the Q targets every 2 steps.
+  jax.tree.map(np.testing.assert_array_equal, state2.target_params['q1'], state1.target_params['q1'])
+  expected = optax.incremental_update(state2.params['encoder'], state1.target_params['encoder'], 0.01)
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-6, atol=1e-8),
+               state2.target_params['encoder'], expected)
+
+
+@pytest.mark.parametrize('variant, frozen', [
+    ('non_contrastive', ('action_encoder', 'contrastive_w')),
+    ('non_ccem', ('inverse',)),  # No intrinsic reward, hence no inverse model.
+])
+def test_disabled_losses_leave_their_parameters_alone(variant, frozen):
+  config = Config.from_variant(variant, **TINY)
+  agent = _agent(config)
+  state0 = agent.init(jax.random.PRNGKey(0))
+  state = state0
+  for i in range(3):
+    state, metrics = agent.update(state, _batch(jax.random.PRNGKey(i)), jax.random.PRNGKey(10 + i))
+  for name in frozen:
+    jax.tree.map(np.testing.assert_array_equal, state.params[name], state0.params[name])
+  moving = {'encoder', 'dynamics', 'policy'}
+  for name in moving:
+    assert not all(bool(jnp.all(a == b)) for a, b in zip(jax.tree.leaves(state.params[name]),
+                                                         jax.tree.leaves(state0.params[name])))
+  if 'contrastive_w' in frozen:
+    assert float(metrics['contrastive_loss']) == 0.0
+  if 'inverse' in frozen:
+    assert float(metrics['inverse_loss']) == 0.0 and float(metrics['intrinsic_reward_mean']) == 0.0
+
+
+def test_pixel_update_runs():
+  # 39x39 is the smallest image the 4-conv encoder maps to a non-empty feature map; use 40.
+  config = _config(obs='pixels', horizon=2, batch_size=4)
+  obs_shape = (40, 40, 9)
+  agent = _agent(config, obs_shape)
+  state0 = agent.init(jax.random.PRNGKey(0))
+  state, metrics = agent.update(state0, _batch(jax.random.PRNGKey(1), obs_shape, 2, 4),
+                                jax.random.PRNGKey(2))
+  assert metrics['td_error'].shape == (4,)
+  assert all(np.all(np.isfinite(v)) for v in metrics.values())
+  assert not all(bool(jnp.all(a == b)) for a, b in zip(jax.tree.leaves(state.params['encoder']),
+                                                       jax.tree.leaves(state0.params['encoder'])))
+
+
+def test_td_error_is_lambda_weighted_l1(setup):
+  # Q is zero at init, so |Q1 - y| + |Q2 - y| = 2|y|, and y = r_e + r_i + gamma * 0.
+  config, agent, state, _, batch = setup
+  out = _jitted_losses(config)(state.params, state, batch, jax.random.PRNGKey(3))
+  no_intrinsic = _jitted_losses(_config(planner='values'))(state.params, state, batch,
+                                                                   jax.random.PRNGKey(3))
+  rho = 0.5 ** jnp.arange(H)
+  np.testing.assert_allclose(no_intrinsic['td_error'], 2 * jnp.sum(rho[:, None] * batch.reward, 0),
+                             rtol=1e-6)
+  assert bool(jnp.all(out['td_error'] > no_intrinsic['td_error']))
+
+
+def test_random_shift_is_a_window_of_the_edge_padded_image():
+  image = jnp.arange(6 * 6 * 2, dtype=jnp.int32).reshape(6, 6, 2).astype(jnp.uint8)
+  padded = np.pad(np.asarray(image), ((1, 1), (1, 1), (0, 0)), mode='edge')
+  seen = set()
+  for i in range(40):
+    shifted = np.asarray(random_shift(image, jax.random.PRNGKey(i), 1))
+    assert shifted.dtype == np.uint8
+    matches = [(dy, dx) for dy in range(3) for dx in range(3)
+               if np.array_equal(shifted, padded[dy:dy + 6, dx:dx + 6])]
+    assert len(matches) == 1
+    seen.add(matches[0])
+  assert len(seen) == 9  # Every offset in [-1, 1]^2 occurs.
+  np.testing.assert_array_equal(random_shift(image, jax.random.PRNGKey(0), 0), image)
+
+
+def test_augment_shifts_each_image_independently():
+  images = jnp.broadcast_to(jnp.arange(8 * 8, dtype=jnp.uint8).reshape(8, 8, 1), (3, 16, 8, 8, 1))
+  out = jax.jit(augment, static_argnums=2)(images, jax.random.PRNGKey(0), 2)
+  assert out.shape == images.shape and out.dtype == jnp.uint8
+  distinct = {np.asarray(x).tobytes() for x in out.reshape((-1, 8, 8, 1))}
+  assert len(distinct) > 10  # 48 images, 25 possible offsets.
