@@ -182,9 +182,11 @@ def make_replay(config: Config, obs_shape: tuple[int, ...], action_dim: int) -> 
   def draw(state: ReplayState, key: chex.PRNGKey) -> tuple[chex.Array, chex.Array]:
     """B flat slice starts drawn with replacement from P(i), and their P(i).
 
-    Inverse CDF (cumsum + searchsorted) rather than `jax.random.categorical`: categorical draws B
-    Gumbel noises per entry (B x E*T = 12.8M for B=256 and 50k entries) where this needs one cumsum
-    over E*T and B binary searches.
+    Inverse CDF (cumsum + B binary searches) rather than `jax.random.categorical`, which draws a
+    Gumbel noise per entry and per draw (B x E*T = 12.8M for B=256 and 50k entries). Measured per draw
+    inside lax.scan, B=256, 50k entries: H100 0.025 ms against categorical's 0.075 ms; CPU 0.4 ms
+    against 1.3 s. searchsorted's 'scan_unrolled' method: its default 'scan' is a while loop of
+    log2(E*T) steps, 0.26 ms on the H100.
     """
     mass = jnp.where(sampleable(state), state.priority ** alpha, 0.0).reshape(-1)  # (E*T,)
     cdf = jnp.cumsum(mass)
@@ -193,7 +195,7 @@ def make_replay(config: Config, obs_shape: tuple[int, ...], action_dim: int) -> 
     # side='right' never lands on a zero-mass entry; u may round up to total, so clamp to the last
     # entry with mass.
     last = mass.shape[0] - 1 - jnp.argmax(mass[::-1] > 0)
-    indices = jnp.minimum(jnp.searchsorted(cdf, u, side='right'), last).astype(jnp.int32)
+    indices = jnp.minimum(jnp.searchsorted(cdf, u, side='right', method='scan_unrolled'), last).astype(jnp.int32)
     return indices, mass[indices] / jnp.maximum(total, 1e-30)
 
   def sample(state: ReplayState, key: chex.PRNGKey) -> Batch:
