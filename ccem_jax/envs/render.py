@@ -14,9 +14,11 @@ models (MuJoCo's classic OpenGL renderer with default `mjvOption`), without Open
 * Shading: OpenGL fixed-function (MuJoCo's classic renderer): per light ambient + diffuse
   max(n.l, 0) + specular (Blinn, local viewer) with the material's specular / shininess * 128, spot
   cone and exponent, attenuation; the headlight is a directional light along the camera's forward
-  axis; emission; clamp to [0, 1], round to uint8.
-* Shadows from lights with castshadow (one shadow ray per pixel and light), as MuJoCo's shadow map
-  pass, which removes that light's diffuse and specular term (ambient stays).
+  axis; emission. As mjr_render, lights with castshadow are drawn in their own additive pass that
+  keeps only unshadowed fragments (one shadow ray per pixel and light); each pass clamps its
+  vertex colour to [0, 1] before the texture multiplies it. Planes are lit per vertex of
+  MuJoCo's makePlane grid and interpolated (Gouraud), which is what makes small floors (reacher,
+  finger, ball_in_cup: one or two quads) look evenly lit.
 * Floor: the 2-D 'checker' texture regenerated procedurally (rgb1 / rgb2 read back from the baked
   texels, `mjCTexture::Builtin2D` layout) with MuJoCo's plane texgen
   s = texrepeat_x x / 2 - 1/2, t = -texrepeat_y y / 2 - 1/2 (metres when texuniform), box-filtered
@@ -427,6 +429,28 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
         repeat = repeat / extent_xy
       tex_scale[i] = 0.5 * repeat
       tex_offset[i] = extent_xy
+  # Planes are drawn as MuJoCo's makePlane grid, lit per vertex (Gouraud); per object and axis:
+  # (outer low, inner low, inner high, outer high, inner cell size); unused for other types.
+  plane_grid = np.zeros((n_obj, 2, 5), np.float32)
+  zfar_m = float(mj_model.vis.map.zfar) * float(mj_model.stat.extent)
+  max_grid = 200  # mjMAXPLANEGRID.
+  for i, ob in enumerate(objects):
+    if ob['type'] != PLANE:
+      continue
+    for k in range(2):
+      sz = float(ob['size'][k])
+      if sz > 0:
+        sz2 = max(float(ob['size'][2]), sz / (max_grid - 2))
+        nn = int(np.floor(sz / max(sz2, 1e-15)))
+        nn -= nn % 2
+        pad = sz - nn * sz2
+        plane_grid[i, k] = (-sz, -sz + pad, sz - pad, sz, 2.0 * sz2)
+      else:
+        repeat = mj_model.mat_texrepeat[ob['matid'], k] if ob['matid'] >= 0 else 0.0
+        sx = 2.0 / repeat if repeat > 0 else 2.1 * zfar_m / (max_grid - 2)
+        d = (2.1 * zfar_m + 2.0 * sx) / max_grid
+        plane_grid[i, k] = (-1e9, -d * max_grid / 2, d * max_grid / 2, 1e9, d)
+  plane_grid = jnp.asarray(plane_grid)
   checker1, checker2, tex_scale, tex_offset, reflectance = map(
       jnp.asarray, (checker1, checker2, tex_scale, tex_offset, reflectance))
   any_reflective = bool(np.any(np.asarray(reflectance) > 0))
@@ -548,7 +572,7 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
     return (1.0 - sky_density) * base + sky_density * sky_mark
 
   def surface(origins, dirs, t, obj, poses):
-    """Hit point (P, 3), unit normal facing the ray (P, 3) and albedo (P, 3) of the nearest hits."""
+    """Geometry of the nearest hits (P,): point, unit normal facing the ray, local point, texel."""
     pos, mat, size = poses
     point = origins + t[:, None] * dirs
     r_hit = mat[obj]  # (P, 3, 3)
@@ -564,39 +588,68 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
     sign = (_square_wave_filtered(s, jnp.abs(scale[:, 0]) * footprint) *
             _square_wave_filtered(tt, jnp.abs(scale[:, 1]) * footprint))[:, None]
     c1, c2 = checker1[obj], checker2[obj]
-    texture = jnp.where(scale[:, :1] != 0, 0.5 * (c1 + c2) + 0.5 * (c1 - c2) * sign, 1.0)
-    return point, normal, obj_rgb[obj] * texture
+    texel = jnp.where(scale[:, :1] != 0, 0.5 * (c1 + c2) + 0.5 * (c1 - c2) * sign, 1.0)
+    return point, normal, p_local, texel
 
-  def shade(data, point, normal, view, obj, albedo, poses, cast_shadows):
-    """OpenGL fixed-function colour (P, 3), unclamped, split as (rgba-scaled part, specular).
+  def vertices(point, p_local, obj, poses):
+    """Points (3, P, 3) and weights (3, P, 1) at which lighting is evaluated and interpolated.
 
-    view: (P, 3) unit vectors from the surface towards the viewer. The split lets reflections
-    scale only the rgba-dependent part, as MuJoCo's renderGeomReflection does.
+    Planes: the corners of the makePlane grid triangle that holds the hit (quad split along
+    its (x0, y0)-(x1, y1) diagonal), barycentric weights. Other objects: the hit point itself.
     """
+    pos, mat, _ = poses
+    grid = plane_grid[obj]  # (P, 2, 5)
+    x = p_local[:, :2]
+    lo, in_lo, in_hi, hi, step = (grid[..., k] for k in range(5))
+    inner0 = in_lo + jnp.floor((x - in_lo) / step) * step
+    c0 = jnp.where(x < in_lo, lo, jnp.where(x >= in_hi, in_hi, inner0))
+    c1 = jnp.where(x < in_lo, in_lo, jnp.where(x >= in_hi, hi, inner0 + step))
+    uv = jnp.clip((x - c0) / jnp.maximum(c1 - c0, _EPS), 0.0, 1.0)
+    u, v = uv[:, 0:1], uv[:, 1:2]
+    corner_b = jnp.where(u >= v, jnp.stack([c1[:, 0], c0[:, 1]], -1),
+                         jnp.stack([c0[:, 0], c1[:, 1]], -1))
+    corners = jnp.stack([c0, corner_b, c1])  # (3, P, 2) local (x, y).
+    corners = jnp.concatenate([corners, jnp.zeros_like(corners[..., :1])], -1)
+    world = pos[obj] + jnp.einsum('pij,kpj->kpi', mat[obj], corners)
+    weights = jnp.stack([1.0 - jnp.maximum(u, v), jnp.abs(u - v), jnp.minimum(u, v)])
+    is_plane = (obj_type[obj] == PLANE)[:, None]
+    points = jnp.where(is_plane[None], world, point[None])
+    weights = jnp.where(is_plane[None], weights,
+                        jnp.array([1.0, 0.0, 0.0])[:, None, None])
+    return points, weights
+
+  def light_terms(data, point, normal, eye, obj, rgba_scale):
+    """Unclamped fixed-function colours per rendering pass at points (P, 3).
+
+    Returns (main, shadowed): main = emission + headlight + lights without shadows; shadowed =
+    one (P, 3) term per shadow-casting light, which MuJoCo adds in its own pass. Material colour
+    is the object's rgba times rgba_scale (P, 1) (the reflectance, in the mirrored pass); the
+    specular term is not scaled by rgba, as in OpenGL.
+    """
+    rgba = obj_rgb[obj] * rgba_scale
     spec_mat = obj_spec[obj][:, None]
     shininess = obj_shin[obj][:, None]
+    view = eye - point
+    view = view / jnp.maximum(jnp.linalg.norm(view, axis=-1, keepdims=True), _EPS)
 
-    def lit(l_dir, amb, dif, spc, factor, visible):
-      """One light: unit direction to the light l_dir (P, 3), spot and attenuation factor (P, 1),
-      shadow visibility (P, 1) (in shadow only the ambient term stays)."""
+    def lit(l_dir, amb, dif, spc, factor):
       n_dot_l = jnp.sum(normal * l_dir, -1, keepdims=True)
       half = l_dir + view
       half = half / jnp.maximum(jnp.linalg.norm(half, axis=-1, keepdims=True), _EPS)
       n_dot_h = jnp.maximum(jnp.sum(normal * half, -1, keepdims=True), 0.0)
       specular = jnp.where(n_dot_l > 0, n_dot_h ** shininess, 0.0) * spec_mat * spc
-      diffuse = amb + visible * dif * jnp.maximum(n_dot_l, 0.0)
-      return factor * diffuse * albedo, factor * visible * specular
+      return factor * ((amb + dif * jnp.maximum(n_dot_l, 0.0)) * rgba + specular)
 
-    terms = [(obj_emis[obj][:, None] * albedo, 0.0)]
+    main = obj_emis[obj][:, None] * rgba
     if head_on:
       forward = -data.cam_xmat[camera][:, 2].astype(jnp.float32)
-      terms.append(lit(jnp.broadcast_to(-forward, point.shape), jnp.asarray(head.ambient),
-                       jnp.asarray(head.diffuse), jnp.asarray(head.specular), 1.0, 1.0))
+      main = main + lit(jnp.broadcast_to(-forward, point.shape), jnp.asarray(head.ambient),
+                        jnp.asarray(head.diffuse), jnp.asarray(head.specular), 1.0)
+    shadowed = []
     l_pos, l_dir = light_poses(data)
     for k in range(len(lights)):
       if l_directional[k]:
         to_light = jnp.broadcast_to(-l_dir[k], point.shape)
-        dist = jnp.full((point.shape[0], 1), _NO_HIT)
         factor = 1.0
       else:
         delta = l_pos[k] - point
@@ -607,15 +660,38 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
                          jnp.maximum(cos_angle, 0.0) ** l_exponent[k], 0.0)
         att = l_att[k]
         factor = spot / (att[0] + att[1] * dist + att[2] * dist * dist)
-      visible = 1.0
-      if cast_shadows and l_shadow[k]:
-        t_shadow = jnp.min(intersect_all(point + _SHADOW_BIAS * normal, to_light, *poses), -1)
-        visible = (t_shadow[:, None] >= dist).astype(jnp.float32)
-      terms.append(lit(to_light, l_amb[k], l_dif[k], l_spec[k], factor, visible))
-    return sum(a for a, _ in terms), sum(b for _, b in terms)
+      term = lit(to_light, l_amb[k], l_dif[k], l_spec[k], factor)
+      if l_shadow[k]:
+        shadowed.append(term)
+      else:
+        main = main + term
+    return main, shadowed
+
+  def shadow_visibility(data, point, normal, poses):
+    """1.0 where each shadow-casting light reaches the point (P, 3) unoccluded: list of (P, 1)."""
+    l_pos, l_dir = light_poses(data)
+    out = []
+    for k in range(len(lights)):
+      if not l_shadow[k]:
+        continue
+      if l_directional[k]:
+        to_light = jnp.broadcast_to(-l_dir[k], point.shape)
+        dist = jnp.full((point.shape[0], 1), _NO_HIT)
+      else:
+        delta = l_pos[k] - point
+        dist = jnp.linalg.norm(delta, axis=-1, keepdims=True)
+        to_light = delta / jnp.maximum(dist, _EPS)
+      t_shadow = jnp.min(intersect_all(point + _SHADOW_BIAS * normal, to_light, *poses), -1)
+      out.append((t_shadow[:, None] >= dist).astype(jnp.float32))
+    return out
 
   def rgb(mjx_model, data) -> jax.Array:
-    """Colour image (H, W, 3) uint8 of one environment state."""
+    """Colour image (H, W, 3) uint8 of one environment state.
+
+    As MuJoCo's mjr_render: [mirrored scene in the reflective plane] + main pass (headlight and
+    lights without shadows) + one additive pass per shadow-casting light, keeping unshadowed
+    fragments. Each pass clamps its per-vertex colour to [0, 1] before the texture multiplies it.
+    """
     del mjx_model  # Every model constant was read in make_renderer.
     chex.assert_shape(data.cam_xpos, (mj_model.ncam, 3))
     origin, dirs, poses, obj, t, hit = trace(data)
@@ -623,13 +699,25 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
       return jnp.round(255.0 * sky_color(dirs)).reshape(height, width, 3).astype(jnp.uint8)
     origins = jnp.broadcast_to(origin, dirs.shape)
     t = jnp.where(hit, t, 0.0)
-    point, normal, albedo = surface(origins, dirs, t, obj, poses)
-    diffuse, specular = shade(data, point, normal, -dirs, obj, albedo, poses, True)
-    color = jnp.clip(diffuse + specular, 0.0, 1.0)
+    point, normal, p_local, texel = surface(origins, dirs, t, obj, poses)
+    points, weights = vertices(point, p_local, obj, poses)
+
+    def gouraud(scale):
+      """Per-pass colours interpolated from clamped vertex colours, times the texel."""
+      per_vertex = [light_terms(data, points[k], normal, origin, obj, scale) for k in range(3)]
+      main = sum(weights[k] * jnp.clip(per_vertex[k][0], 0.0, 1.0) for k in range(3))
+      shadowed = [sum(weights[k] * jnp.clip(per_vertex[k][1][j], 0.0, 1.0) for k in range(3))
+                  for j in range(len(per_vertex[0][1]))]
+      return main * texel, [term * texel for term in shadowed]
+
+    main, shadowed = gouraud(1.0)
+    color = main
+    for term, visible in zip(shadowed, shadow_visibility(data, point, normal, poses)):
+      color = color + visible * term
 
     if any_reflective:
-      # MuJoCo draws the scene mirrored in the reflective plane (clipped to its front, lights
-      # mirrored too, no shadows, rgba scaled by reflectance) and adds the plane on top.
+      # MuJoCo first draws the scene mirrored in the reflective plane (clipped to its front,
+      # lights mirrored, no shadow passes, rgba scaled by reflectance); the plane adds on top.
       refl = reflectance[obj][:, None]
       mirror_dirs = dirs - 2.0 * jnp.sum(dirs * normal, -1, keepdims=True) * normal
       mirror_origins = point + _SHADOW_BIAS * normal
@@ -638,14 +726,16 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
       m_obj = jnp.argmin(t_all, -1)
       m_t = jnp.min(t_all, -1)
       m_hit = (m_t < _NO_HIT) & (refl[:, 0] > 0)
-      m_point, m_normal, m_albedo = surface(mirror_origins, mirror_dirs,
-                                            jnp.where(m_hit, m_t, 0.0), m_obj, poses)
-      m_diffuse, m_specular = shade(data, m_point, m_normal, -mirror_dirs, m_obj,
-                                    m_albedo * refl, poses, False)
-      mirrored = jnp.clip(m_diffuse + m_specular, 0.0, 1.0)
-      color = jnp.clip(color + jnp.where(m_hit[:, None], mirrored, 0.0), 0.0, 1.0)
+      m_point, m_normal, _, m_texel = surface(mirror_origins, mirror_dirs,
+                                              jnp.where(m_hit, m_t, 0.0), m_obj, poses)
+      # The mirrored camera sits at the reflection of the eye through the plane.
+      plane_n = normal
+      eye_mirror = origin - 2.0 * jnp.sum((origin - point) * plane_n, -1, keepdims=True) * plane_n
+      m_main, m_shadowed = light_terms(data, m_point, m_normal, eye_mirror, m_obj, refl)
+      mirrored = jnp.clip(m_main + sum(m_shadowed, jnp.zeros_like(m_main)), 0.0, 1.0) * m_texel
+      color = color + jnp.where(m_hit[:, None], mirrored, 0.0)
 
-    color = jnp.where(hit[:, None], color, sky_color(dirs))
+    color = jnp.where(hit[:, None], jnp.clip(color, 0.0, 1.0), sky_color(dirs))
     return jnp.round(255.0 * color).reshape(height, width, 3).astype(jnp.uint8)
 
   return Renderer(rgb=rgb, segmentation=segmentation, height=height, width=width)
