@@ -227,17 +227,21 @@ def make_planner(config: Config, nets: Networks, *, train: bool) -> Planner:
   score_fn = SCORES[config.planner]
 
   def score(params, z_0, actions, horizon):
+    """config.planner's score of ONE sequence, noise-free terminal action. z_0: (L,); actions:
+    (H_max, A); horizon: () int. Returns () float, differentiable in params, z_0 and actions."""
     chex.assert_shape(actions, (horizon_max, action_dim))
     return score_fn(nets, params, z_0, actions, horizon, jnp.zeros((action_dim,), actions.dtype),
                     config.discount)
 
   def init(step):
+    """The state of an episode starting at agent step `step` (() int)."""
     return PlannerState(mean=jnp.zeros((horizon_max, action_dim)),
                         horizon=horizon_schedule(config, step),
                         std=config.max_std * jnp.ones((action_dim,)),
                         t0=jnp.ones((), bool))
 
   def reset(pstate, step):
+    """Episode start at `step`: zero the warm-start mean, fix the horizon, re-arm t0."""
     return pstate.replace(mean=jnp.zeros_like(pstate.mean), horizon=horizon_schedule(config, step),
                           t0=jnp.ones((), bool))
 
@@ -255,6 +259,11 @@ def make_planner(config: Config, nets: Networks, *, train: bool) -> Planner:
     return jnp.swapaxes(actions, 0, 1)
 
   def optimize(params, pstate, z_0, key, step):
+    """The CEM iterations from latent z_0 (L,), warm-started from `pstate`; step: () int32.
+
+    Differentiable in params (through the elite weights and the policy trajectories) wherever the
+    elite sets do not change. Returns a CEMResult.
+    """
     chex.assert_rank([z_0, step], [1, 0])
     chex.assert_shape(pstate.mean, (horizon_max, action_dim))
     key_pi, key_iterations = jax.random.split(key)

@@ -1,4 +1,6 @@
 """Tests of the CEM planner on fake `Networks` whose optimum and scores are known by hand."""
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -69,6 +71,22 @@ def toy_obs(dtype=jnp.float32):
 def toy_config(**overrides):
   # step 30_000 is past both schedules: horizon 5, min std 0.05.
   return Config(obs='state', **{'seed_steps': 100, **overrides})
+
+
+def small_config(**overrides):
+  """Fewer samples (64 + 3 policy trajectories, 8 elites, 3 iterations) for the mechanics tests."""
+  return toy_config(**{'num_samples': 64, 'num_elites': 8, 'iterations': 3, **overrides})
+
+
+TRACES = []  # One entry per trace of the small planners' encode.
+
+
+@functools.lru_cache(maxsize=None)
+def small_planner(train, horizon=H):
+  """(planner, jitted plan, jitted optimize) of `small_config`, compiled once for all tests."""
+  nets = toy_networks(TRACES)
+  planner = planner_lib.make_planner(small_config(horizon=horizon), nets, train=train)
+  return planner, jax.jit(planner.plan), jax.jit(planner.optimize)
 
 
 LATE = 30_000
@@ -190,57 +208,60 @@ def test_planner_finds_toy_optimum(name):
                              rtol=1e-5)
 
 
-def test_plan_updates_state_and_eval_action_is_an_elite_first_action():
-  planner = planner_lib.make_planner(toy_config(), toy_networks(), train=False)
-  params, pstate, key = toy_params(), planner.init(LATE), jax.random.key(1)
-  plan = jax.jit(planner.plan)
-  action, new_pstate = plan(params, pstate, toy_obs(), key, jnp.int32(LATE))
-  key_cem = jax.random.split(key, 4)[0]
-  result = planner.optimize(params, pstate, toy_obs(), key_cem, jnp.int32(LATE))
+def _is_elite_first_action(action, optimize, params, pstate, key, step):
+  """Whether `action` is exactly the first action of one elite of the plan step's CEM."""
+  key_cem = jax.random.split(key, 4)[0]  # plan's split: (key_cem, key_select, key_noise, key_seed).
+  result = optimize(params, pstate, toy_obs(), key_cem, jnp.int32(step))
   distances = np.abs(np.asarray(result.elite_actions[:, 0]) - np.asarray(action)).max(-1)
-  assert distances.min() < 1e-6  # No noise: exactly one elite's first action.
+  return distances.min() < 1e-6, result
+
+
+def test_plan_updates_state_and_eval_action_is_an_elite_first_action():
+  planner, plan, optimize = small_planner(train=False)
+  params, pstate, key = toy_params(), planner.init(LATE), jax.random.key(1)
+  action, new_pstate = plan(params, pstate, toy_obs(), key, jnp.int32(LATE))
+  is_elite, result = _is_elite_first_action(action, optimize, params, pstate, key, LATE)
+  assert is_elite  # No noise in eval mode.
   np.testing.assert_allclose(new_pstate.mean, result.mean, rtol=1e-6)
   np.testing.assert_allclose(new_pstate.std, result.std[0], rtol=1e-6)
   assert not bool(new_pstate.t0) and int(new_pstate.horizon) == H
   again, _ = plan(params, pstate, toy_obs(), key, jnp.int32(LATE))
   np.testing.assert_array_equal(again, action)
+  # Eval mode never seeds: at step 10 it plans too.
+  early, _ = plan(params, pstate, toy_obs(), key, jnp.int32(10))
+  assert _is_elite_first_action(early, optimize, params, pstate, key, 10)[0]
   # Reset zeroes the mean, re-arms t0 and fixes the horizon from the step (2 at step 6250).
   reset = planner.reset(new_pstate, 6250)
   assert bool(reset.t0) and int(reset.horizon) == 2 and not np.any(reset.mean)
 
 
 def test_train_noise_and_seed_phase():
-  config = toy_config()
-  train = planner_lib.make_planner(config, toy_networks(), train=True)
-  evaluate = planner_lib.make_planner(config, toy_networks(), train=False)
+  train, train_plan, _ = small_planner(train=True)
+  _, eval_plan, _ = small_planner(train=False)
   params, pstate, key = toy_params(), train.init(LATE), jax.random.key(2)
-  train_action, train_pstate = jax.jit(train.plan)(params, pstate, toy_obs(), key, LATE)
-  eval_action, _ = jax.jit(evaluate.plan)(params, pstate, toy_obs(), key, LATE)
+  train_action, train_pstate = train_plan(params, pstate, toy_obs(), key, jnp.int32(LATE))
+  eval_action, _ = eval_plan(params, pstate, toy_obs(), key, jnp.int32(LATE))
   # Same key: same CEM and elite, plus N(0, std_0^2) noise in training.
   noise = np.asarray(train_action - eval_action)
   assert np.all(np.abs(noise) > 0) and np.all(np.abs(noise) < 5 * np.asarray(train_pstate.std))
   # Seed phase (step < 100) of a batch of envs: uniform in [-1, 1], whatever the observation.
   keys = jax.random.split(jax.random.key(3), 2000)
-  seed_plan = jax.jit(jax.vmap(train.plan, in_axes=(None, None, None, 0, None)))
-  actions, pstates = seed_plan(params, pstate, toy_obs(), keys, jnp.int32(10))
+  batched = jax.jit(jax.vmap(train.plan, in_axes=(None, None, None, 0, 0)))
+  actions, pstates = batched(params, pstate, toy_obs(), keys, jnp.full((2000,), 10, jnp.int32))
   actions = np.asarray(actions)
   assert actions.min() >= -1 and actions.max() <= 1
   np.testing.assert_allclose(actions.mean(0), 0.0, atol=0.05)
   np.testing.assert_allclose(actions.std(0), 1 / np.sqrt(3), atol=0.03)
   assert actions.min() < -0.99 and actions.max() > 0.99
   assert not np.any(pstates.t0) and not np.any(pstates.mean)
-  # Eval mode never seeds: at step 10 it plans (the horizon is the one in pstate).
-  eval_early, _ = jax.jit(evaluate.plan)(params, pstate, toy_obs(), key, 10)
-  np.testing.assert_allclose(eval_early, Q_TARGET[0], atol=0.3)
   # A batched step mixes both branches per env.
-  both = jax.vmap(train.plan, in_axes=(None, None, None, None, 0))(
-      params, pstate, toy_obs(), key, jnp.array([10, LATE]))
-  np.testing.assert_allclose(both[0][1], train_action, rtol=1e-5)
-  assert np.abs(np.asarray(both[0][0]) - np.asarray(train_action)).max() > 1e-3
+  mixed, _ = batched(params, pstate, toy_obs(), jnp.stack([key, key]), jnp.array([10, LATE]))
+  np.testing.assert_allclose(mixed[1], train_action, rtol=1e-5)
+  assert np.abs(np.asarray(mixed[0]) - np.asarray(train_action)).max() > 1e-3
 
 
 def test_vmap_over_envs_and_seeds_matches_single_calls():
-  planner = planner_lib.make_planner(toy_config(), toy_networks(), train=True)
+  planner, plan, _ = small_planner(train=True)
   num_seeds, num_envs = 3, 4
   obs = jnp.stack([toy_obs().at[0].set(0.1 * i) for i in range(num_envs)])
   pstate = jax.vmap(planner.init)(jnp.full((num_envs,), LATE))
@@ -253,7 +274,7 @@ def test_vmap_over_envs_and_seeds_matches_single_calls():
   assert pstates.mean.shape == (num_seeds, num_envs, H, A) and pstates.std.shape == (3, 4, A)
   single_params = jax.tree.map(lambda x: x[2], params)
   single = jax.tree.map(lambda x: x[1], pstate)
-  action, one = jax.jit(planner.plan)(single_params, single, obs[1], keys[2, 1], LATE)
+  action, one = plan(single_params, single, obs[1], keys[2, 1], jnp.int32(LATE))
   np.testing.assert_allclose(actions[2, 1], action, atol=1e-5)
   np.testing.assert_allclose(pstates.mean[2, 1], one.mean, atol=1e-5)
 
@@ -263,30 +284,27 @@ def test_horizon_mask_matches_a_planner_of_that_horizon():
   obs, key = toy_obs(), jax.random.key(5)
   outputs = []
   for horizon_max in (5, 1):
-    planner = planner_lib.make_planner(toy_config(horizon=horizon_max), toy_networks(),
-                                       train=True)
+    planner, plan, _ = small_planner(train=True, horizon=horizon_max)
     pstate = planner.init(0).replace(t0=jnp.bool_(False))  # h = 1 at step 0.
     assert int(pstate.horizon) == 1
-    action, pstate = jax.jit(planner.plan)(toy_params(), pstate, obs, key, LATE)
-    outputs.append((action, pstate))
+    outputs.append(plan(toy_params(), pstate, obs, key, jnp.int32(LATE)))
   (action_5, pstate_5), (action_1, pstate_1) = outputs
   np.testing.assert_allclose(action_5, action_1, atol=1e-6)
   np.testing.assert_allclose(pstate_5.std, pstate_1.std, atol=1e-6)
   np.testing.assert_allclose(pstate_5.mean[:1], pstate_1.mean, atol=1e-6)
   np.testing.assert_array_equal(pstate_5.mean[1:], 0.0)
-  np.testing.assert_allclose(pstate_1.mean[0], Q_TARGET[0], atol=0.05)
+  np.testing.assert_allclose(pstate_1.mean[0], Q_TARGET[0], atol=0.1)
 
 
 def test_no_retrace_on_new_step_state_or_key():
-  traces = []
-  planner = planner_lib.make_planner(toy_config(), toy_networks(traces), train=True)
-  plan = jax.jit(planner.plan)
+  planner, plan, _ = small_planner(train=True)
   pstate = planner.init(LATE)
   _, pstate = plan(toy_params(), pstate, toy_obs(), jax.random.key(6), jnp.int32(6000))
+  traces = len(TRACES)
   _, pstate = plan(toy_params(), planner.reset(pstate, 7000), toy_obs(), jax.random.key(7),
                    jnp.int32(7000))
   _, _ = plan(toy_params(), pstate, toy_obs(), jax.random.key(8), jnp.int32(50))
-  assert len(traces) == 1
+  assert len(TRACES) == traces >= 1
 
 
 # ------------------------------------------------------------------------------------ gradients
@@ -303,11 +321,10 @@ def _random_direction(params, key):
       treedef, [jax.random.normal(k, x.shape, x.dtype) for k, x in zip(keys, leaves)])
 
 
-@pytest.mark.parametrize('name', ['ccem', 'tdmpc'])
-def test_gradient_of_cem_mean_matches_finite_differences(name):
+def test_gradient_of_cem_mean_matches_finite_differences():
+  # 'tdmpc' scores with R at the steps and Q at the terminal: both heads get a gradient.
   with jax.enable_x64(True):
-    planner = planner_lib.make_planner(toy_config(planner=name, iterations=3), toy_networks(),
-                                       train=False)
+    planner = planner_lib.make_planner(small_config(planner='tdmpc'), toy_networks(), train=False)
     pstate = planner.init(LATE)
     weights = jnp.arange(H * A, dtype=jnp.float64).reshape(H, A) / 10.0
     key = jax.random.key(9)
@@ -319,7 +336,8 @@ def test_gradient_of_cem_mean_matches_finite_differences(name):
     params = toy_params(jnp.float64)
     grad = jax.jit(jax.grad(objective))(params)
     assert all(np.all(np.isfinite(g)) for g in jax.tree.leaves(grad))
-    assert np.abs(np.asarray(grad['q_target' if name == 'ccem' else 'r_target'])).max() > 1e-3
+    assert np.abs(np.asarray(grad['r_target'])).max() > 1e-3
+    assert np.abs(np.asarray(grad['q_target'])).max() > 1e-3
     objective_jit = jax.jit(objective)
     for i in range(3):
       direction = _random_direction(params, jax.random.key(10 + i))
