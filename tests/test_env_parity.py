@@ -135,19 +135,38 @@ def test_reset_distribution_parity(task):
     mujoco.mj_forward(env.mj_model, data)
     if task in ('finger-spin', 'ball_in_cup-catch'):
       assert data.ncon == 0, (task, qpos)
-    if task == 'ball_in_cup-catch':
-      assert not bool(env.mjx_task.in_target(data)), qpos
+  if task == 'ball_in_cup-catch':
+    # dm_control rejects only penetration: a ball drawn inside the cup without touching it stays
+    # (about 2% of resets, 0.125 * 1/6). Same frequency here: a two-proportion z-test at 5 sigma.
+    ours_in = _in_target_fraction(env, np.asarray(state.data.qpos))
+    theirs_in = _in_target_fraction(env, np.stack(theirs['qpos']))
+    p = (ours_in + theirs_in) / 2
+    assert abs(ours_in - theirs_in) < 5 * np.sqrt(2 * p * (1 - p) / len(state.step)) + 1e-9
+    assert theirs_in > 0  # dm_control does start inside the cup (so must we).
+
+
+def _in_target_fraction(env, qpos):
+  data = mujoco.MjData(env.mj_model)
+  hits = []
+  for q in qpos:
+    data.qpos[:] = q
+    mujoco.mj_forward(env.mj_model, data)
+    hits.append(bool(env.mjx_task.in_target(data)))
+  return np.mean(hits)
 
 
 def _parity_tolerance(task, states, actions, repeat):
-  """Per-step state tolerance: 10x dm_control's own spread under a float32-sized perturbation.
+  """Per-step state tolerance: 10x dm_control's own spread under a float32-sized perturbation,
+  plus a floor of 1e-3 (1 + |x|) for float32 arithmetic itself.
 
   MJX computes in float32, so it cannot track float64 MuJoCo closer than MuJoCo tracks itself from
-  a state rounded at float32 precision; contacts and chaotic dynamics amplify that rounding.
+  a state rounded at float32 precision; contacts and chaotic dynamics amplify that rounding. The
+  floor covers the float32 constraint solve (its residual, times the timestep, enters qvel at each
+  sub-step; ball_in_cup's stiff string limit gives ~2e-4 after one step).
   """
   exact = _dmc_rollout(task, states, actions, repeat, rel_noise=0.0)
   rounded = _dmc_rollout(task, states, actions, repeat, rel_noise=1e-6)
-  return exact, 10 * np.abs(exact - rounded) + 1e-4
+  return exact, 10 * np.abs(exact - rounded) + 1e-3 * (1 + np.abs(exact))
 
 
 def _dmc_rollout(task, states, actions, repeat, rel_noise):
@@ -191,6 +210,7 @@ def test_physics_parity(task):
                                                                                jnp.float32))
     ours = np.concatenate([np.asarray(state.data.qpos), np.asarray(state.data.qvel)], axis=-1)
     errors.append(np.abs(ours - expected[:, t]))
-    assert np.all(errors[-1] <= tol[:, t]), (task, t, errors[-1].max(), tol[:, t].min())
+    bad = errors[-1] > tol[:, t]
+    assert not np.any(bad), (task, t, errors[-1][bad], tol[:, t][bad])
   print(f'{task}: max |qpos,qvel error| over {n * env.action_repeat} env steps '
         f'{np.max(errors):.2e}')

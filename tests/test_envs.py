@@ -167,3 +167,17 @@ def test_dmc_pixels_shape_and_stack():
   next_state = dmc.step(state, np.ones(1))
   np.testing.assert_array_equal(next_state.obs[..., :6], state.obs[..., 3:])  # Oldest dropped.
   assert not np.array_equal(next_state.obs[..., 6:], state.obs[..., 6:])  # The cart moved.
+
+
+def test_mjx_pixels_shape_and_stack():
+  pytest.importorskip('ccem_jax.envs.render', reason='pixel path needs ccem_jax/envs/render.py')
+  env = make_env('cartpole-swingup', 'mjx', 'pixels', img_size=32)
+  assert env.obs_shape == (32, 32, 9) and env.obs_dtype == jnp.uint8
+  state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), 2))
+  assert state.obs.shape == (2, 32, 32, 9) and state.obs.dtype == jnp.uint8
+  obs = np.asarray(state.obs)
+  np.testing.assert_array_equal(obs[..., :3], obs[..., 6:])  # First frame repeated.
+  next_state = jax.jit(jax.vmap(env.step))(state, jnp.ones((2, 1)))
+  next_obs = np.asarray(next_state.obs)
+  np.testing.assert_array_equal(next_obs[..., :6], obs[..., 3:])  # Oldest frame dropped.
+  assert not np.array_equal(next_obs[..., 6:], obs[..., 6:])  # 8 env steps at full force: moved.
