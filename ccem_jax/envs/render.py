@@ -68,9 +68,11 @@ class Renderer:
   """Pure functions of (mjx.Model, mjx.Data) for one environment; vmap over data for a batch.
 
   rgb(model, data) -> (H, W, 3) uint8.
+  rgb_float(model, data) -> (H, W, 3) float32 in [0, 1], the colour before quantisation.
   segmentation(model, data) -> (H, W) int32 geom id; -1 for skybox, sites and tendons.
   """
   rgb: Callable[..., jax.Array]
+  rgb_float: Callable[..., jax.Array]
   segmentation: Callable[..., jax.Array]
   height: int
   width: int
@@ -263,14 +265,15 @@ def _skybox_params(mj_model: mujoco.MjModel) -> tuple[np.ndarray, np.ndarray, np
   w = tex.shape[1]
   if tex.shape[0] != 6 * w:
     raise NotImplementedError('skybox texture must be a 6-face cube (height = 6 width)')
-  faces = tex.reshape(6, w, w, 3)
-  c = np.arange(w)
+  step = max(1, w // 200)  # A subsample of texels is enough to measure the marks.
+  faces = tex.reshape(6, w, w, 3)[:, ::step, ::step]
+  c = np.arange(0, w, step)
   x = 2.0 * c[None, :] / (w - 1) - 1.0
   y = 1.0 - 2.0 * c[:, None] / (w - 1)
   r2 = 1.0 + x * x + y * y
   alpha_side = _sky_alpha(np.arcsin(y / np.sqrt(r2)), np)
   alpha_up = _sky_alpha(0.5 * np.pi - np.arccos(1.0 / np.sqrt(r2)), np)
-  mid = slice(w // 2 - 2, w // 2 + 3)
+  mid = slice(len(c) // 2 - 2, len(c) // 2 + 3)
   rgb1 = np.median(faces[2, mid, mid].reshape(-1, 3), 0)
   rgb2 = np.median(faces[3, mid, mid].reshape(-1, 3), 0)
   alphas = np.stack([alpha_side, alpha_side, alpha_up, 1.0 - alpha_up, alpha_side, alpha_side])
@@ -685,8 +688,8 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
       out.append((t_shadow[:, None] >= dist).astype(jnp.float32))
     return out
 
-  def rgb(mjx_model, data) -> jax.Array:
-    """Colour image (H, W, 3) uint8 of one environment state.
+  def rgb_float(mjx_model, data) -> jax.Array:
+    """Colour image (H, W, 3) float32 in [0, 1] of one environment state.
 
     As MuJoCo's mjr_render: [mirrored scene in the reflective plane] + main pass (headlight and
     lights without shadows) + one additive pass per shadow-casting light, keeping unshadowed
@@ -696,7 +699,7 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
     chex.assert_shape(data.cam_xpos, (mj_model.ncam, 3))
     origin, dirs, poses, obj, t, hit = trace(data)
     if n_obj == 0:
-      return jnp.round(255.0 * sky_color(dirs)).reshape(height, width, 3).astype(jnp.uint8)
+      return sky_color(dirs).reshape(height, width, 3)
     origins = jnp.broadcast_to(origin, dirs.shape)
     t = jnp.where(hit, t, 0.0)
     point, normal, p_local, texel = surface(origins, dirs, t, obj, poses)
@@ -736,6 +739,11 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
       color = color + jnp.where(m_hit[:, None], mirrored, 0.0)
 
     color = jnp.where(hit[:, None], jnp.clip(color, 0.0, 1.0), sky_color(dirs))
-    return jnp.round(255.0 * color).reshape(height, width, 3).astype(jnp.uint8)
+    return color.reshape(height, width, 3)
 
-  return Renderer(rgb=rgb, segmentation=segmentation, height=height, width=width)
+  def rgb(mjx_model, data) -> jax.Array:
+    """Colour image (H, W, 3) uint8 of one environment state (OpenGL's rounding)."""
+    return jnp.round(255.0 * rgb_float(mjx_model, data)).astype(jnp.uint8)
+
+  return Renderer(rgb=rgb, rgb_float=rgb_float, segmentation=segmentation, height=height,
+                  width=width)
