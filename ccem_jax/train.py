@@ -267,9 +267,11 @@ class _DmcRunner:
       key, key_reset = jax.random.split(rs.key)
       return rs.replace(key=key, planner=planner.reset(rs.planner, step)), key_reset
 
-    self._act = jax.jit(jax.vmap(act, in_axes=(0, 0, None)))
-    self._start = jax.jit(jax.vmap(start_episode, in_axes=(0, None)))
-    self._learn = jax.jit(jax.vmap(trainer.learn_step, in_axes=(0, 0, 0, 0, 0, None, None)))
+    self._act = jax.jit(jax.vmap(act, in_axes=(0, 0, None)), donate_argnums=0)
+    self._start = jax.jit(jax.vmap(start_episode, in_axes=(0, None)), donate_argnums=0)
+    # Donated: the replay inside the state is updated in place instead of copied every step.
+    self._learn = jax.jit(jax.vmap(trainer.learn_step, in_axes=(0, 0, 0, 0, 0, None, None)),
+                          donate_argnums=0)
     self._pretrain = trainer.pretrain
     plan = jax.vmap(eval_planner.plan, in_axes=(0, 0, 0, 0, None))
     self._eval_plan = jax.jit(plan)
@@ -321,6 +323,12 @@ class _DmcRunner:
     return returns.reshape(num_seeds, n)
 
 
+def checkpointed(states: RunState) -> dict:
+  """The part of the run state a checkpoint keeps. The env state is left out: every chunk ends at an
+  episode end, and the next chunk resets the environments."""
+  return dict(agent=states.agent, planner=states.planner, replay=states.replay, key=states.key)
+
+
 def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False,
                        log_stream=None) -> list[dict]:
   """Runs training with evaluation, logging and checkpoints. The only impure function of training.
@@ -337,7 +345,8 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False,
   states = init_seeds(trainer)
   chunks_done = 0
   if resume and ckpt.latest_step() is not None:
-    states, meta = ckpt.restore(ckpt.latest_step(), states, config)
+    saved, meta = ckpt.restore(ckpt.latest_step(), checkpointed(states), config)
+    states = states.replace(**saved)
     chunks_done = int(meta['chunks_done'])
     logger.truncate_after(chunks_done * config.eval_every)
   if config.backend == 'mjx':
@@ -372,7 +381,7 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False,
     logger.eval_rows(env_step, seeds, mean_returns, wall)
     logger.metrics_rows([dict(env_step=env_step, seed=s, env_steps_per_s=config.eval_every / chunk_time,
                               **row) for s, row in zip(seeds, summaries)])
-    ckpt.save(c + 1, states, {'config': config_dict(config), 'chunks_done': c + 1,
+    ckpt.save(c + 1, checkpointed(states), {'config': config_dict(config), 'chunks_done': c + 1,
                               'env_step': env_step})
     rows.extend(dict(env_step=env_step, seed=s, ret=float(r)) for s, r in zip(seeds, mean_returns))
     logger.progress(env_step, config.env_steps, config.eval_every / chunk_time,

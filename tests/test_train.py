@@ -4,6 +4,7 @@ import json
 import os
 import subprocess
 import sys
+import time
 
 import jax
 import jax.numpy as jnp
@@ -17,6 +18,8 @@ from ccem_jax.config import Config
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 # A few hundred agent steps with tiny networks: each run compiles once and finishes in seconds on CPU.
+CLI = [sys.executable, os.path.join(ROOT, 'experiments', 'train.py')]
+
 TINY = dict(task='cartpole-swingup', episode_length=160, action_repeat=8, env_steps=640,
             eval_every=320, eval_episodes=2, seed_steps=20, horizon=3, horizon_schedule_steps=40,
             std_schedule_steps=40, num_samples=16, num_elites=4, iterations=2, batch_size=8,
@@ -44,21 +47,34 @@ def test_smoke_run_pixels_writes_outputs(tmp_path, backend):
   metrics = read_metrics(tmp_path)
   assert [m['env_step'] for m in metrics] == [320, 640]
   # Updates start after 20 seed steps (the first of 2 episodes of 20 agent steps): losses are logged.
-  assert np.isfinite(metrics[-1]['total_loss']) and 'planner_std' in metrics[-1]
+  assert np.isfinite(metrics[-1]['total']) and 'planner_std' in metrics[-1]
   assert Checkpointer(str(tmp_path)).latest_step() == 2
 
 
-def test_resume_after_first_checkpoint_gives_same_eval_rows(tmp_path):
-  full = Config(obs='state', **TINY)
-  train.train_and_evaluate(full, str(tmp_path / 'full'))
-  # The "killed" run stopped right after its first checkpoint; the resumed one continues from it.
-  train.train_and_evaluate(full.__class__(**{**TINY, 'obs': 'state', 'env_steps': 320}),
-                           str(tmp_path / 'killed'))
-  # Rows a killed run wrote after its last checkpoint are dropped on resume.
-  with open(tmp_path / 'killed' / 'eval.csv', 'a') as f:
-    f.write('640,0,123.0,1.0\n')
-  train.train_and_evaluate(full, str(tmp_path / 'killed'), resume=True)
-  assert read_eval(tmp_path / 'killed') == read_eval(tmp_path / 'full')
+def _cli_overrides(config_kwargs):
+  return [f'--set={k}={v}' for k, v in config_kwargs.items()]
+
+
+def test_kill_after_first_checkpoint_and_resume_gives_same_eval_rows(tmp_path):
+  kwargs = dict(TINY, obs='state')
+  train.train_and_evaluate(Config(**kwargs), str(tmp_path / 'full'))
+  # A real kill: the CLI run is SIGKILLed as soon as its first checkpoint is complete.
+  killed = tmp_path / 'killed'
+  proc = subprocess.Popen(CLI + [f'--workdir={killed}'] + _cli_overrides(kwargs), cwd=ROOT,
+                          env=dict(os.environ, JAX_PLATFORMS='cpu'), stdout=subprocess.DEVNULL,
+                          stderr=subprocess.DEVNULL)
+  deadline = time.time() + 300
+  while not (killed / 'checkpoints' / '1').is_dir() and proc.poll() is None:
+    assert time.time() < deadline, 'no checkpoint within 300 s'
+    time.sleep(0.05)
+  proc.kill()
+  proc.wait()
+  # If the run got further than its first checkpoint, the test proves less: make sure it did not finish.
+  assert Checkpointer(str(killed)).latest_step() in (1, 2)
+  with open(killed / 'eval.csv', 'a') as f:  # a row written after the last checkpoint is dropped
+    f.write('999999,0,123.0,1.0\n')
+  train.train_and_evaluate(Config(**kwargs), str(killed), resume=True)
+  assert read_eval(killed) == read_eval(tmp_path / 'full')
 
 
 def test_unfinished_checkpoint_write_leaves_previous_usable(tmp_path):
@@ -68,7 +84,7 @@ def test_unfinished_checkpoint_write_leaves_previous_usable(tmp_path):
   os.makedirs(tmp_path / 'checkpoints' / '2.orbax-checkpoint-tmp-1234' / 'state')
   ckpt = Checkpointer(str(tmp_path))
   assert ckpt.latest_step() == 1
-  states = train.init_seeds(train.make_train(config))
+  states = train.checkpointed(train.init_seeds(train.make_train(config)))
   restored, meta = ckpt.restore(1, states, config)
   assert meta['chunks_done'] == 1
 
@@ -76,8 +92,7 @@ def test_unfinished_checkpoint_write_leaves_previous_usable(tmp_path):
 def test_corrupt_and_incompatible_checkpoints_name_the_file(tmp_path):
   config = Config(obs='state', **{**TINY, 'env_steps': 320})
   train.train_and_evaluate(config, str(tmp_path))
-  trainer = train.make_train(config)
-  states = train.init_seeds(trainer)
+  states = train.checkpointed(train.init_seeds(train.make_train(config)))
   other = Config(obs='state', **{**TINY, 'env_steps': 320, 'latent_dim': 12})
   with pytest.raises(CheckpointError, match=r'checkpoints/1.*latent_dim'):
     Checkpointer(str(tmp_path)).restore(1, states, other)
@@ -100,7 +115,7 @@ def test_seed_i_of_n_seed_run_equals_single_seed_run(tmp_path):
   m_two = [m for m in read_metrics(tmp_path / 'two') if m['seed'] == 1]
   m_one = read_metrics(tmp_path / 'one')
   for a, b in zip(m_two, m_one):
-    np.testing.assert_allclose(a['total_loss'], b['total_loss'], rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(a['total'], b['total'], rtol=1e-4, atol=1e-5)
 
 
 SHARDED_SCRIPT = r'''
@@ -126,9 +141,6 @@ def test_sharded_seeds_match_single_device(tmp_path):
   sharded, single = read_eval(tmp_path / 'sharded'), read_eval(tmp_path / 'single')
   assert [r[:2] for r in sharded] == [r[:2] for r in single]
   np.testing.assert_allclose([r[2] for r in sharded], [r[2] for r in single], rtol=1e-4, atol=1e-3)
-
-
-CLI = [sys.executable, os.path.join(ROOT, 'experiments', 'train.py')]
 
 
 @pytest.mark.parametrize('args, message', [
