@@ -272,4 +272,4 @@ def make_agent(config: Config, nets: Networks) -> Agent:
         update_step=state.update_step + 1)
     return state, metrics
 
-  return Agent(init=init, update=jax.jit(update), losses=losses)
+  return Agent(init=jax.jit(init), update=jax.jit(update), losses=losses)

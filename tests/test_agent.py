@@ -114,23 +114,13 @@ def test_each_loss_moves_exactly_its_parameters(component_grads, loss, groups):
   assert _moved(component_grads[loss]) == groups
 
 
-def test_jacobian_rows_equal_separate_grads(setup, component_grads):
-  # The jacrev rows used above are the plain jax.grad of each component (checked for one).
-  _, agent, state, params, batch = setup
-  grads = jax.jit(jax.grad(
-      lambda p: agent.losses(p, state, batch, jax.random.PRNGKey(3))['policy_loss']))(params)
-  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-8), grads,
-               component_grads['policy_loss'])
-
-
-def test_contrastive_gradient_into_encoder_is_scaled_by_lr_ratio(setup):
+def test_contrastive_gradient_into_encoder_is_scaled_by_lr_ratio(setup, component_grads):
   # The encoder's share of Eq. 11 is scaled by contrastive_lr / lr = 1e-5 / 3e-4 = 1/30.
-  config, agent, state, params, batch = setup
+  config, _, state, params, batch = setup
   same_lr = _agent(_config(contrastive_lr=config.lr))
-  def grad_of(a):
-    return jax.jit(jax.grad(
-        lambda p: a.losses(p, state, batch, jax.random.PRNGKey(3))['contrastive_loss']))(params)
-  scaled, unscaled = grad_of(agent), grad_of(same_lr)
+  scaled = component_grads['contrastive_loss']
+  unscaled = jax.jit(jax.grad(
+      lambda p: same_lr.losses(p, state, batch, jax.random.PRNGKey(3))['contrastive_loss']))(params)
   for g_s, g_u in zip(jax.tree.leaves(scaled['encoder']), jax.tree.leaves(unscaled['encoder'])):
     np.testing.assert_allclose(g_s, g_u / 30.0, rtol=1e-5, atol=1e-10)
   for g_s, g_u in zip(jax.tree.leaves(scaled['contrastive_w']),
@@ -157,7 +147,7 @@ def test_intrinsic_reward_max_is_c_decay_max_extrinsic(clock, env_step, decay_fa
   # max_intrinsic starts at 1e-6, so the batch raises it to its own largest error: that sample's
   # normalised reward is C e^{-alpha E_t} * r_e^max exactly, with C = 0.2 (cartpole) and alpha = 1e-5.
   config = _config(intrinsic_decay_clock=clock)
-  state = _agent(config).init(jax.random.PRNGKey(0)).replace(env_step=jnp.int32(env_step))
+  state = _agent(_config()).init(jax.random.PRNGKey(0)).replace(env_step=jnp.int32(env_step))
   batch = _batch(jax.random.PRNGKey(2))
   batch = batch.replace(reward=batch.reward.at[0, 0].set(1.5))
   out = _jitted_losses(config)(state.params, state, batch, jax.random.PRNGKey(3))
@@ -167,7 +157,7 @@ def test_intrinsic_reward_max_is_c_decay_max_extrinsic(clock, env_step, decay_fa
 
 def test_update_reduces_every_loss_on_a_fixed_batch():
   agent = _agent(_config())
-  state = agent.init(jax.random.PRNGKey(0))
+  state0 = state = agent.init(jax.random.PRNGKey(0))
   batch = _batch(jax.random.PRNGKey(2))
   history = []
   for i in range(100):
@@ -184,6 +174,9 @@ def test_update_reduces_every_loss_on_a_fixed_batch():
   assert float(first['policy_loss']) == 0.0  # Q's last layer is zero at init.
   assert float(last['policy_loss']) < -0.1  # Q has learned positive rewards; pi climbs it.
   assert int(state.update_step) == 100
+  for name in ALL:  # Every group moves when every loss is on.
+    assert not all(bool(jnp.all(a == b)) for a, b in zip(jax.tree.leaves(state.params[name]),
+                                                         jax.tree.leaves(state0.params[name]))), name
   assert all(np.isfinite(float(m['grad_norm'])) for m in history)
 
 
@@ -203,7 +196,9 @@ def test_vmap_over_seeds_equals_separate_updates():
   keys_init = jax.random.split(jax.random.PRNGKey(0), 3)
   keys_update = jax.random.split(jax.random.PRNGKey(1), 3)
   batches = jax.vmap(_batch)(jax.random.split(jax.random.PRNGKey(2), 3))
-  states, metrics = jax.vmap(agent.update)(jax.vmap(agent.init)(keys_init), batches, keys_update)
+  # Seeds stacked from separate inits (the same as vmap(init), without its compilation).
+  stacked = jax.tree.map(lambda *x: jnp.stack(x), *[agent.init(k) for k in keys_init])
+  states, metrics = jax.vmap(agent.update)(stacked, batches, keys_update)
   for i in range(3):
     state_i, metrics_i = agent.update(agent.init(keys_init[i]),
                                       jax.tree.map(lambda x: x[i], batches), keys_update[i])
@@ -229,12 +224,11 @@ def test_ema_targets_follow_their_schedules():
                state2.target_params['encoder'], expected)
 
 
-@pytest.mark.parametrize('variant, frozen', [
-    ('non_contrastive', ('action_encoder', 'contrastive_w')),
-    ('non_ccem', ('inverse',)),  # No intrinsic reward, hence no inverse model.
-])
-def test_disabled_losses_leave_their_parameters_alone(variant, frozen):
-  config = Config.from_variant(variant, **TINY)
+def test_disabled_losses_leave_their_parameters_alone():
+  # 'tdmpc': no Eq. 11 (contrastive=False) and no intrinsic reward, hence no inverse model.
+  # test_update_reduces_every_loss_on_a_fixed_batch shows these parameters move when enabled.
+  frozen = ('action_encoder', 'contrastive_w', 'inverse')
+  config = Config.from_variant('tdmpc', **TINY)
   agent = _agent(config)
   state0 = agent.init(jax.random.PRNGKey(0))
   state = state0
@@ -246,10 +240,8 @@ def test_disabled_losses_leave_their_parameters_alone(variant, frozen):
   for name in moving:
     assert not all(bool(jnp.all(a == b)) for a, b in zip(jax.tree.leaves(state.params[name]),
                                                          jax.tree.leaves(state0.params[name])))
-  if 'contrastive_w' in frozen:
-    assert float(metrics['contrastive_loss']) == 0.0
-  if 'inverse' in frozen:
-    assert float(metrics['inverse_loss']) == 0.0 and float(metrics['intrinsic_reward_mean']) == 0.0
+  assert float(metrics['contrastive_loss']) == 0.0
+  assert float(metrics['inverse_loss']) == 0.0 and float(metrics['intrinsic_reward_mean']) == 0.0
 
 
 def test_pixel_update_runs():
