@@ -118,13 +118,13 @@ def min_std_schedule(config: Config, step: chex.Numeric) -> chex.Array:
 
 
 def warm_start_mean(pstate: PlannerState) -> chex.Array:
-  """Last step's mean shifted by one with a 0 appended, masked to t < h; zeros if `pstate.t0`.
+  """Last step's mean shifted by one with a 0 appended (TD-MPC); zeros if `pstate.t0`.
 
-  Returns (H_max, A).
+  Entry t is mean[t + 1] for t < h - 1 and 0 from t = h - 1 on. Returns (H_max, A).
   """
   shifted = jnp.concatenate([pstate.mean[1:], jnp.zeros_like(pstate.mean[:1])], axis=0)
-  in_horizon = (jnp.arange(pstate.mean.shape[0]) < pstate.horizon)[:, None]
-  return jnp.where(in_horizon & ~pstate.t0, shifted, 0.0)
+  kept = (jnp.arange(pstate.mean.shape[0]) + 1 < pstate.horizon)[:, None]
+  return jnp.where(kept & ~pstate.t0, shifted, 0.0)
 
 
 # ------------------------------------------------------------------------------------ scores

@@ -20,7 +20,6 @@ A = 2
 Q_TARGET = np.array([[0.5, -0.3], [-0.6, 0.2], [0.1, 0.7], [-0.4, -0.5], [0.3, 0.0], [0.0, 0.0]])
 R_TARGET = np.array([[-0.2, 0.4], [0.3, -0.5], [0.6, 0.1], [0.2, 0.3], [-0.5, 0.6], [0.0, 0.0]])
 PI_TARGET = np.zeros((H + 1, A))
-SCALE = 1.0
 
 
 def toy_networks(trace_counter=None):
@@ -30,7 +29,7 @@ def toy_networks(trace_counter=None):
     return jnp.einsum('...h,ha->...a', z[..., A:], table)
 
   def peaked(table, z, a):
-    return -SCALE * jnp.sum((a - target(table, z)) ** 2, axis=-1)
+    return -jnp.sum((a - target(table, z)) ** 2, axis=-1)
 
   def encode(encoder_params, obs):
     del encoder_params
@@ -181,17 +180,32 @@ def test_horizon_and_min_std_schedules():
 
 
 def test_warm_start_shifts_by_one_and_masks():
-  mean = jnp.array([[1.0], [2.0], [3.0], [0.0], [0.0]])
+  mean = jnp.array([[1.0], [2.0], [3.0], [4.0], [5.0]])
   pstate = planner_lib.PlannerState(mean=mean, horizon=jnp.int32(3), std=jnp.ones(1),
                                     t0=jnp.bool_(False))
+  # h = 3: entry h-1 = 2 becomes 0 (TD-MPC's appended zero) and t >= h stays masked.
   np.testing.assert_array_equal(planner_lib.warm_start_mean(pstate)[:, 0], [2.0, 3.0, 0, 0, 0])
-  full = pstate.replace(mean=mean.at[3:].set(jnp.array([[4.0], [5.0]])), horizon=jnp.int32(5))
+  full = pstate.replace(horizon=jnp.int32(5))
   np.testing.assert_array_equal(planner_lib.warm_start_mean(full)[:, 0], [2.0, 3.0, 4.0, 5.0, 0])
   np.testing.assert_array_equal(planner_lib.warm_start_mean(pstate.replace(t0=jnp.bool_(True))),
                                 jnp.zeros((5, 1)))
 
 
 # ------------------------------------------------------------------------------------ planning
+def test_optimize_starts_from_the_warm_start_mean():
+  # With std <= 0.1 the CEM moves little from where it starts, so the start shows in the result.
+  config = small_config(max_std=0.1, min_std_start=0.05, min_std_end=0.05)
+  planner = planner_lib.make_planner(config, toy_networks(), train=False)
+  optimize = jax.jit(planner.optimize)
+  previous = jnp.concatenate([jnp.zeros((1, A)), Q_TARGET[:4]])  # Shifted: Q_TARGET[:4], then 0.
+  pstate = planner.init(LATE).replace(mean=previous, t0=jnp.bool_(False))
+  key, step = jax.random.key(12), jnp.int32(LATE)
+  warm = optimize(toy_params(), pstate, toy_obs(), key, step).mean
+  cold = optimize(toy_params(), pstate.replace(t0=jnp.bool_(True)), toy_obs(), key, step).mean
+  np.testing.assert_allclose(warm[:4], Q_TARGET[:4], atol=0.05)
+  assert np.abs(cold[:4] - Q_TARGET[:4]).max() > 0.2
+
+
 @pytest.mark.parametrize('name', planner_lib.SCORES)
 def test_planner_finds_toy_optimum(name):
   planner = planner_lib.make_planner(toy_config(planner=name), toy_networks(), train=False)
