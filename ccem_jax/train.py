@@ -151,6 +151,7 @@ def make_train(config: Config) -> Trainer:
       rs = rs.replace(key=key, planner=planner_state)
       rs, metrics = learn_step(rs, rs.env.obs, action, env_state.reward, env_state.obs, step, learning)
       metrics['planner_std'] = jnp.mean(planner_state.std)
+      metrics['env_invalid'] = env_state.invalid.astype(jnp.float32)
       return rs.replace(env=env_state), metrics
 
     return jax.lax.scan(step_fn, rs, jnp.arange(steps_per_episode, dtype=jnp.int32))
@@ -236,7 +237,8 @@ def summarize_chunk(config: Config, metrics: dict, learning: np.ndarray) -> list
     for name, value in metrics.items():
       if name == 'reward':
         continue
-      v = np.asarray(value[s])[learning] if name != 'planner_std' else np.asarray(value[s])
+      every_step = name in ('planner_std', 'env_invalid')
+      v = np.asarray(value[s]) if every_step else np.asarray(value[s])[learning]
       if v.size == 0:
         continue
       row[name] = float(np.max(v)) if name.endswith('_max') else float(np.mean(v))
@@ -300,6 +302,7 @@ class _DmcRunner:
         states, metrics = self._learn(states, obs, action, reward, obs_tp1,
                                       jnp.int32(ep_start + t), learning)
         metrics['planner_std'] = jnp.mean(states.planner.std, axis=-1)
+        metrics['env_invalid'] = jnp.asarray([s.invalid for s in env_states], jnp.float32)
         episode.append(metrics)
       per_step.append(jax.tree.map(lambda *x: jnp.stack(x, axis=1), *episode))
     return states, jax.tree.map(lambda *x: jnp.stack(x, axis=1), *per_step)
@@ -323,16 +326,66 @@ class _DmcRunner:
     return returns.reshape(num_seeds, n)
 
 
+def record_episode(trainer: Trainer, params, key: chex.PRNGKey, step: int, *, size: int = 84,
+                   camera: int = 0) -> np.ndarray:
+  """One evaluation episode of one seed's `params`, rendered at camera `camera`: (T+1, size, size, 3)."""
+  config, env = trainer.config, trainer.env
+  planner = trainer.eval_planner
+  step = jnp.int32(step)
+  if config.backend == 'dmc':
+    dmc_env = envs_lib.make_env(config.task, backend='dmc', obs=config.obs, seed=config.seed,
+                                action_repeat=config.repeat, episode_length=config.episode_length,
+                                img_size=config.img_size)
+    plan = jax.jit(planner.plan)
+    env_state, pstate = dmc_env.reset(key), planner.init(step)
+    frames = [dmc_env.physics.render(size, size, camera_id=camera)]
+    for key_t in jax.random.split(key, config.agent_steps_per_episode):
+      action, pstate = plan(params, pstate, env_state.obs, key_t, step)
+      env_state = dmc_env.step(env_state, np.asarray(action))
+      frames.append(dmc_env.physics.render(size, size, camera_id=camera))
+    return np.stack(frames)
+  from ccem_jax.envs.render import make_renderer  # only recording needs a second renderer
+  renderer = make_renderer(env.mj_model, height=size, width=size, camera=camera)
+
+  @jax.jit
+  def run(params, key):
+    key_reset, key_plan = jax.random.split(key)
+    env_state = env.reset(key_reset)
+
+    def step_fn(carry, key_t):
+      env_state, pstate = carry
+      action, pstate = planner.plan(params, pstate, env_state.obs, key_t, step)
+      env_state = env.step(env_state, action)
+      return (env_state, pstate), renderer.rgb(env.mjx_model, env_state.data)
+
+    keys = jax.random.split(key_plan, config.agent_steps_per_episode)
+    _, frames = jax.lax.scan(step_fn, (env_state, planner.init(step)), keys)
+    return jnp.concatenate([renderer.rgb(env.mjx_model, env_state.data)[None], frames])
+
+  return np.asarray(run(params, key))
+
+
+def save_gif(frames: np.ndarray, path: str, fps: int = 25) -> None:
+  """Writes (T, H, W, 3) uint8 frames as an animated GIF (written to a temporary name, then renamed)."""
+  from PIL import Image
+  images = [Image.fromarray(f) for f in frames]
+  tmp = path + '.tmp'
+  images[0].save(tmp, format='GIF', save_all=True, append_images=images[1:], duration=1000 // fps,
+                 loop=0)
+  os.replace(tmp, path)
+
+
 def checkpointed(states: RunState) -> dict:
   """The part of the run state a checkpoint keeps. The env state is left out: every chunk ends at an
   episode end, and the next chunk resets the environments."""
   return dict(agent=states.agent, planner=states.planner, replay=states.replay, key=states.key)
 
 
-def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False,
+def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, video: bool = False,
                        log_stream=None) -> list[dict]:
   """Runs training with evaluation, logging and checkpoints. The only impure function of training.
 
+  With `video`, the last evaluation also writes `<workdir>/video_<env_step>.gif` (seed 0, one episode).
   Returns the evaluation rows written. Raises DivergenceError on a non-finite loss (no checkpoint of the
   diverged chunk is written) and checkpoint.CheckpointError for an unusable checkpoint on resume.
   """
@@ -369,10 +422,12 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False,
     summaries = summarize_chunk(config, metrics, learning)
     bad = [s for s, row in zip(seeds, summaries) if not all(np.isfinite(list(row.values())))]
     env_step = (c + 1) * config.eval_every
-    if bad:
+    invalid = [s for s, row in zip(seeds, summaries) if row['env_invalid'] > 0]
+    if bad or invalid:
       raise DivergenceError(
-          f'training diverged (non-finite loss) for seed(s) {bad} before env step {env_step}; '
-          f'the last good checkpoint is {ckpt.path(ckpt.latest_step()) if ckpt.latest_step() else "none"}')
+          f'non-finite {"loss" if bad else "action or physics state"} for seed(s) {bad or invalid} '
+          f'before env step {env_step}; the last good checkpoint is '
+          f'{ckpt.path(ckpt.latest_step()) if ckpt.latest_step() else "none"}')
     end_step = start_step + steps_per_chunk
     returns = np.asarray(evaluate(states.agent.params, eval_keys(config, c), jnp.int32(end_step)))
     wall = time.time() - wall_start
@@ -387,4 +442,8 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False,
     logger.progress(env_step, config.env_steps, config.eval_every / chunk_time,
                     f'eval return {mean_returns.mean():.1f}')
   ckpt.close()
+  if video and rows:
+    seed0 = jax.tree.map(lambda x: x[0], states.agent.params)
+    frames = record_episode(trainer, seed0, eval_keys(config, num_chunks)[0], num_chunks * steps_per_chunk)
+    save_gif(frames, os.path.join(workdir, f'video_{config.env_steps}.gif'))
   return rows

@@ -29,6 +29,7 @@ _EVAL_EPISODES = flags.DEFINE_integer('eval_episodes', None, 'Episodes per evalu
 _WORKDIR = flags.DEFINE_string('workdir', None, 'Output folder (created).')
 _RESUME = flags.DEFINE_bool('resume', False, 'Continue the run in --workdir from its last checkpoint.')
 _PRESET = flags.DEFINE_string('preset', None, f'Named settings: {", ".join(("smoke",))}.')
+_VIDEO = flags.DEFINE_bool('video', False, 'Record one evaluation episode as <workdir>/video_<step>.gif.')
 _OVERRIDE = flags.DEFINE_multi_string('set', [], 'Any other Config field, as name=value.')
 
 # `--preset=smoke`: a tiny network, short episodes and a few hundred steps: about a minute on CPU.
@@ -80,7 +81,7 @@ def main(argv):
   from ccem_jax import train  # heavy imports only once the flags are known to be good
   from ccem_jax.checkpoint import CheckpointError
   try:
-    train.train_and_evaluate(config, _WORKDIR.value, resume=_RESUME.value)
+    train.train_and_evaluate(config, _WORKDIR.value, resume=_RESUME.value, video=_VIDEO.value)
   except (train.DivergenceError, CheckpointError) as e:
     sys.exit(f'error: {e}')
 

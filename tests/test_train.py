@@ -39,7 +39,7 @@ def read_metrics(workdir):
 @pytest.mark.parametrize('backend', ['mjx', 'dmc'])
 def test_smoke_run_pixels_writes_outputs(tmp_path, backend):
   config = Config(obs='pixels', backend=backend, **TINY)
-  rows = train.train_and_evaluate(config, str(tmp_path))
+  rows = train.train_and_evaluate(config, str(tmp_path), video=True)
   evals = read_eval(tmp_path)
   assert [e[0] for e in evals] == [320, 640]
   assert all(np.isfinite(e[2]) for e in evals)
@@ -49,6 +49,9 @@ def test_smoke_run_pixels_writes_outputs(tmp_path, backend):
   # Updates start after 20 seed steps (the first of 2 episodes of 20 agent steps): losses are logged.
   assert np.isfinite(metrics[-1]['total']) and 'planner_std' in metrics[-1]
   assert Checkpointer(str(tmp_path)).latest_step() == 2
+  from PIL import Image
+  with Image.open(tmp_path / 'video_640.gif') as gif:  # one evaluation episode: reset + 20 agent steps
+    assert gif.n_frames == 21 and gif.size == (84, 84)
 
 
 def _cli_overrides(config_kwargs):
@@ -168,3 +171,21 @@ def test_workdir_that_is_a_file_is_rejected(tmp_path):
   assert result.returncode != 0
   assert 'it is a file' in result.stderr.strip().splitlines()[-1]
   assert path.read_text() == 'x'
+
+
+def test_divergence_stops_with_message_and_keeps_last_good_checkpoint(tmp_path, monkeypatch):
+  real_make_agent = train.agent_lib.make_agent
+
+  def poisoned_make_agent(config, nets):
+    agent = real_make_agent(config, nets)
+
+    def update(state, batch, key):  # the loss turns NaN after the first chunk (320 env steps)
+      state, metrics = agent.update(state, batch, key)
+      return state, dict(metrics, total=metrics['total'] + jnp.where(state.env_step > 320, jnp.nan, 0.))
+    return agent._replace(update=update)
+
+  monkeypatch.setattr(train.agent_lib, 'make_agent', poisoned_make_agent)
+  with pytest.raises(train.DivergenceError, match=r'non-finite loss for seed\(s\) \[0\].*checkpoints/1'):
+    train.train_and_evaluate(Config(obs='state', **TINY), str(tmp_path))
+  assert Checkpointer(str(tmp_path)).latest_step() == 1
+  assert [row[0] for row in read_eval(tmp_path)] == [320]
