@@ -4,15 +4,20 @@ Writes docs/render_<domain>.png (rgb, upscaled 3x; top row ours, bottom row dm_c
 per state) and prints, per task, the segmentation agreement and the mean absolute rgb difference.
 
   MUJOCO_GL=egl python experiments/render_compare.py [--states 3] [--out docs]
+
+With --bench, instead times jit(vmap(render)) on copies of one state per task:
+  python experiments/render_compare.py --bench --batches 1,64,1024 [--tasks cheetah,walker]
 """
 import argparse
 import copy
 import os
+import time
 
 os.environ.setdefault('MUJOCO_GL', 'egl')
 os.environ.setdefault('JAX_PLATFORMS', 'cpu')
 
 import jax  # pylint: disable=g-import-not-at-top
+import jax.numpy as jnp
 import mujoco
 from mujoco import mjx
 import numpy as np
@@ -72,11 +77,45 @@ def compare(domain, task, n_states):
   return np.asarray(rgb), dm_rgb, np.asarray(seg), dm_seg
 
 
+def bench(domains, batches, reps=5):
+  """Prints frames/s of jit(vmap(fn)) for rgb (default, and without shadows / reflections) and
+  segmentation, on `batch` copies of one state (the work per frame does not depend on it)."""
+  print('device:', jax.devices()[0].device_kind, flush=True)
+  for domain, task in TASKS:
+    if domain not in domains:
+      continue
+    env, qpos, qvel, _, _ = dm_states(domain, task, 1)
+    mj_model = env.physics.model.ptr
+    mx, data = mjx_batch(mj_model, qpos, qvel)
+    variants = [('rgb', {}), ('rgb no shadows/reflections', dict(shadows=False, reflections=False)),
+                ('segmentation', {})]
+    for name, kwargs in variants:
+      renderer = make_renderer(mj_model, 84, 84, camera=0, **kwargs)
+      fn = renderer.segmentation if name == 'segmentation' else renderer.rgb
+      fn = jax.jit(jax.vmap(fn, in_axes=(None, 0)))
+      for batch in batches:
+        batched = jax.tree.map(lambda x, b=batch: jnp.repeat(x, b, axis=0), data)
+        fn(mx, batched).block_until_ready()
+        start = time.perf_counter()
+        for _ in range(reps):
+          fn(mx, batched).block_until_ready()
+        seconds = (time.perf_counter() - start) / reps
+        print(f'{domain} {name} batch {batch}: {batch / seconds:,.0f} frames/s '
+              f'({1e3 * seconds:.2f} ms per call)', flush=True)
+
+
 def main():
   parser = argparse.ArgumentParser()
   parser.add_argument('--states', type=int, default=3)
   parser.add_argument('--out', default='docs')
+  parser.add_argument('--bench', action='store_true')
+  parser.add_argument('--batches', default='1,64,1024')
+  parser.add_argument('--tasks', default=','.join(d for d, _ in TASKS))
+  parser.add_argument('--reps', type=int, default=5)
   args = parser.parse_args()
+  if args.bench:
+    bench(args.tasks.split(','), [int(b) for b in args.batches.split(',')], args.reps)
+    return
   os.makedirs(args.out, exist_ok=True)
   for domain, task in TASKS:
     rgb, dm_rgb, seg, dm_seg = compare(domain, task, args.states)

@@ -349,6 +349,17 @@ def _visible_objects(mj_model: mujoco.MjModel) -> list[dict]:
   return objects
 
 
+def _rotate(r: jax.Array, v: jax.Array) -> jax.Array:
+  """r @ v for rotations r (..., 3, 3) and vectors v (..., 3), broadcast; written as
+  multiply-adds because XLA lowers per-element 3x3 products to slow tiny matmuls on CPU."""
+  return sum(r[..., :, j] * v[..., j:j + 1] for j in range(3))
+
+
+def _rotate_inv(r: jax.Array, v: jax.Array) -> jax.Array:
+  """r^T @ v (world to local) for rotations r (..., 3, 3) and vectors v (..., 3), broadcast."""
+  return sum(r[..., j, :] * v[..., j:j + 1] for j in range(3))
+
+
 def _frame_from_z(z: jax.Array) -> jax.Array:
   """Rotation (3, 3) whose third column is the unit vector z (3,)."""
   helper = jnp.where(jnp.abs(z[0]) < 0.9, jnp.array([1.0, 0.0, 0.0]), jnp.array([0.0, 1.0, 0.0]))
@@ -534,8 +545,9 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
 
   def intersect_all(origins, dirs, pos, mat, size) -> jax.Array:
     """Ray parameters (P, N) of rays (P, 3) origins / (P, 3) dirs against every object."""
-    o_local = jnp.einsum('pnj,nji->pni', origins[:, None, :] - pos[None], mat)
-    d_local = jnp.einsum('pj,nji->pni', dirs, mat)
+    rel = origins[:, None, :] - pos[None]  # (P, N, 3)
+    o_local = _rotate_inv(mat[None], rel)
+    d_local = _rotate_inv(mat[None], dirs[:, None, :])
     ts = []
     for gtype, start, stop in groups:
       ts.append(_INTERSECT[gtype](o_local[:, start:stop], d_local[:, start:stop],
@@ -579,8 +591,8 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
     pos, mat, size = poses
     point = origins + t[:, None] * dirs
     r_hit = mat[obj]  # (P, 3, 3)
-    p_local = jnp.einsum('pj,pji->pi', point - pos[obj], r_hit)
-    normal = jnp.einsum('pij,pj->pi', r_hit, local_normal(obj_type[obj], p_local, size[obj]))
+    p_local = _rotate_inv(r_hit, point - pos[obj])
+    normal = _rotate(r_hit, local_normal(obj_type[obj], p_local, size[obj]))
     facing = jnp.sum(normal * dirs, -1, keepdims=True)
     normal = jnp.where(facing > 0, -normal, normal)  # Planes are seen from both sides.
     # Procedural checker on textured planes, box-filtered over the pixel footprint.
@@ -613,7 +625,7 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
                          jnp.stack([c0[:, 0], c1[:, 1]], -1))
     corners = jnp.stack([c0, corner_b, c1])  # (3, P, 2) local (x, y).
     corners = jnp.concatenate([corners, jnp.zeros_like(corners[..., :1])], -1)
-    world = pos[obj] + jnp.einsum('pij,kpj->kpi', mat[obj], corners)
+    world = pos[obj] + _rotate(mat[obj][None], corners)
     weights = jnp.stack([1.0 - jnp.maximum(u, v), jnp.abs(u - v), jnp.minimum(u, v)])
     is_plane = (obj_type[obj] == PLANE)[:, None]
     points = jnp.where(is_plane[None], world, point[None])
