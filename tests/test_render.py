@@ -224,3 +224,29 @@ def test_bad_camera_is_rejected():
   mj_model = suite.load('cartpole', 'swingup').physics.model.ptr
   with pytest.raises(ValueError, match='invalid camera'):
     render.make_renderer(mj_model, camera=5)
+
+
+@pytest.mark.parametrize('size,texuniform', [('0.8 0.8 0.1', 'true'), ('1.5 0.6 0.1', 'true'),
+                                             ('0.8 0.8 0.1', 'false')])
+def test_checker_texture_layout_matches_mujoco(size, texuniform):
+  """A red / blue checker floor seen from above: the squares sit where MuJoCo puts them."""
+  xml = f"""<mujoco><asset>
+    <texture name="grid" type="2d" builtin="checker" rgb1="1 0 0" rgb2="0 0 1" width="64"
+             height="64"/>
+    <material name="grid" texture="grid" texrepeat="1 1" texuniform="{texuniform}"/></asset>
+    <visual><headlight ambient="1 1 1" diffuse="0 0 0" specular="0 0 0"/></visual>
+    <worldbody><geom type="plane" size="{size}" material="grid"/>
+    <camera name="top" pos="0 0 2" fovy="60"/></worldbody></mujoco>"""
+  mj_model = mujoco.MjModel.from_xml_string(xml)
+  mj_data = mujoco.MjData(mj_model)
+  mujoco.mj_forward(mj_model, mj_data)
+  with mujoco.Renderer(mj_model, 84, 84) as renderer:
+    renderer.update_scene(mj_data, camera=0)
+    theirs = renderer.render()
+  ours = np.asarray(render.make_renderer(mj_model, 84, 84).rgb(
+      mjx.put_model(mj_model), mjx.put_data(mj_model, mj_data)))
+  floor = (theirs[..., 0] > 128) | (theirs[..., 2] > 128)
+  assert floor.mean() > 0.3
+  red_theirs = theirs[..., 0] > theirs[..., 2]
+  red_ours = ours[..., 0] > ours[..., 2]
+  assert (red_theirs == red_ours)[floor].mean() > 0.97
