@@ -20,18 +20,19 @@ models (MuJoCo's classic OpenGL renderer with default `mjvOption`), without Open
   MuJoCo's makePlane grid and interpolated (Gouraud), which is what makes small floors (reacher,
   finger, ball_in_cup: one or two quads) look evenly lit.
 * Floor: the 2-D 'checker' texture regenerated procedurally (rgb1 / rgb2 read back from the baked
-  texels, `mjCTexture::Builtin2D` layout) with MuJoCo's plane texgen
-  s = texrepeat_x x / 2 - 1/2, t = -texrepeat_y y / 2 - 1/2 (metres when texuniform), box-filtered
-  over the pixel footprint in place of OpenGL's mipmaps.
+  texels, `mjCTexture::Builtin2D` layout) with the plane texture coordinates measured on MuJoCo
+  renders: s = texrepeat_x (x + size_x) / 2, t = texrepeat_y (size_y - y) / 2 (metres when
+  texuniform), box-filtered over the pixel footprint in place of OpenGL's mipmaps.
 * Skybox: the builtin 'gradient' skybox computed per ray from its elevation with MuJoCo's sigmoid
   `interp` (rgb1 at the zenith, rgb2 at the nadir), plus the mean of its random marks.
-
 * Reflections in the (one) reflective plane: a mirrored ray per pixel, shaded without shadows
   and with rgba scaled by the reflectance, added to the plane's colour (MuJoCo's stencil pass).
 
-Not reproduced (BUILD_NOTES.md lists each): multisample anti-aliasing,
-tessellation of curved surfaces, per-vertex (Gouraud) interpolation of lighting, haze, the 1-texel
-edge marks of the checker and 2-D textures on geoms other than planes.
+Not reproduced (BUILD_NOTES.md lists each): multisample anti-aliasing (4 samples in dm_control's
+offscreen buffer), the polygon tessellation of curved surfaces and their per-vertex lighting
+(we light them per pixel), the individual random marks ('stars') of the skybox, haze (only for
+infinite planes), the 1-texel edge marks of the checker, 2-D textures on geoms other than planes,
+reflective boxes, and planes seen from behind drawn at 30% alpha (we draw them opaque, both faces).
 """
 from __future__ import annotations
 
