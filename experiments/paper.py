@@ -1,0 +1,79 @@
+r"""Runs of the paper's Table 2 and ablations, one (task, variant) per call, and their collection.
+
+On the GPU machine (one device command per run; outputs under $OUT):
+  python experiments/paper.py run --task=cartpole-swingup --variant=ccem --out=$OUT
+Back here, store the small CSV/JSONL files in the repo:
+  python experiments/paper.py collect --src=/path/to/fetched/files
+
+Variants are ccem_jax.config.VARIANTS (ccem, non_contrastive, non_ccem, tdmpc); 5 seeds, 100k env steps,
+pixels, unless flags say otherwise. Files land in results/<task>/<variant>[-<backend>]/.
+"""
+import glob
+import os
+import shutil
+import sys
+
+from absl import app
+from absl import flags
+
+from ccem_jax import config as config_lib
+
+_TASK = flags.DEFINE_string('task', 'cartpole-swingup', 'Task.')
+_VARIANT = flags.DEFINE_string('variant', 'ccem', f'One of {", ".join(config_lib.VARIANTS)}.')
+_BACKEND = flags.DEFINE_string('backend', 'mjx', 'mjx or dmc.')
+_SEEDS = flags.DEFINE_integer('num_seeds', 5, 'Seeds.')
+_ENV_STEPS = flags.DEFINE_integer('env_steps', 100_000, 'Environment steps.')
+_OUT = flags.DEFINE_string('out', None, 'Folder for the run outputs (run mode).')
+_SRC = flags.DEFINE_string('src', None, 'Folder with fetched outputs (collect mode).')
+_SET = flags.DEFINE_multi_string('set', [], 'Other Config fields, name=value.')
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def run_name(task: str, variant: str, backend: str) -> str:
+  return f'{task}__{variant}' + ('' if backend == 'mjx' else f'-{backend}')
+
+
+def run() -> None:
+  from ccem_jax import train
+  overrides = dict(config_lib.parse_override(t) for t in _SET.value)
+  config = config_lib.Config.from_variant(_VARIANT.value, task=_TASK.value, backend=_BACKEND.value,
+                                          num_seeds=_SEEDS.value, env_steps=_ENV_STEPS.value,
+                                          **overrides)
+  name = run_name(config.task, _VARIANT.value, config.backend)
+  workdir = os.path.join('/tmp', name)
+  try:
+    train.train_and_evaluate(config, workdir)
+  finally:  # whatever was evaluated comes back, also from a run cut short
+    os.makedirs(_OUT.value, exist_ok=True)
+    for part in ('eval.csv', 'metrics.jsonl'):
+      if os.path.exists(os.path.join(workdir, part)):
+        shutil.copy(os.path.join(workdir, part), os.path.join(_OUT.value, f'{name}__{part}'))
+
+
+def collect() -> None:
+  for path in sorted(glob.glob(os.path.join(_SRC.value, '*__*__*'))):
+    task, variant, part = os.path.basename(path).split('__')
+    dest = os.path.join(ROOT, 'results', task, variant)
+    os.makedirs(dest, exist_ok=True)
+    shutil.copy(path, os.path.join(dest, part))
+    print(f'{path} -> {os.path.join(dest, part)}')
+
+
+def main(argv):
+  if len(argv) != 2 or argv[1] not in ('run', 'collect'):
+    sys.exit('error: invalid mode: allowed `paper.py run ...` or `paper.py collect --src=...`')
+  if argv[1] == 'run':
+    if _VARIANT.value not in config_lib.VARIANTS:
+      sys.exit(f'error: invalid variant={_VARIANT.value!r}: allowed {", ".join(config_lib.VARIANTS)}')
+    if not _OUT.value:
+      sys.exit('error: invalid out=None: allowed a folder')
+    run()
+  else:
+    if not _SRC.value or not os.path.isdir(_SRC.value):
+      sys.exit(f'error: invalid src={_SRC.value!r}: allowed a folder of fetched outputs')
+    collect()
+
+
+if __name__ == '__main__':
+  app.run(main)

@@ -1,0 +1,75 @@
+r"""Builds results/table2.md (ours at 100k env steps beside the paper's CCEM and TD-MPC columns) and one
+learning-curve PNG per task (ours vs the paper's 100k point).
+
+  python experiments/report.py            # reads results/<task>/<variant>/eval.csv
+
+The paper's numbers are results/paper_table2.csv (a copy of Table 2). A run that has not reached 100k env
+steps is reported at its last evaluation, with that step named; a missing run is written "not run".
+"""
+import csv
+import os
+import sys
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from plot import plot_runs, read_curve  # pylint: disable=wrong-import-position
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+RESULTS = os.path.join(ROOT, 'results')
+TASKS = ('finger-spin', 'cartpole-swingup', 'reacher-easy', 'cheetah-run', 'walker-walk',
+         'ball_in_cup-catch')
+VARIANTS = ('ccem', 'non_contrastive', 'non_ccem', 'tdmpc', 'ccem-dmc')
+
+
+def paper_scores(steps: str = '100k') -> dict:
+  scores = {}
+  with open(os.path.join(RESULTS, 'paper_table2.csv')) as f:
+    rows = csv.reader(line for line in f if not line.startswith('#'))
+    for step, task, method, mean, std in rows:
+      if step == steps:
+        scores[task, method] = (float(mean), float(std))
+  return scores
+
+
+def ours_at(run: str, step: int = 100_000):
+  """(step reported, mean, std over seeds, number of seeds) of the run's eval at `step` or its last."""
+  steps, mean, std = read_curve(os.path.join(run, 'eval.csv'))
+  i = int(np.searchsorted(steps, step)) if step in steps else len(steps) - 1
+  with open(os.path.join(run, 'eval.csv')) as f:
+    seeds = {r['seed'] for r in csv.DictReader(f)}
+  return int(steps[i]), float(mean[i]), float(std[i]), len(seeds)
+
+
+def main():
+  paper = paper_scores()
+  lines = ['# Table 2 at 100k environment steps: ours beside the paper', '',
+           'Mean ± std over seeds of the evaluation return (10 episodes per seed). Paper columns from '
+           'Table 2 of the paper (5 seeds). Built by `python experiments/report.py`.', '',
+           '| task | paper CCEM | paper TD-MPC | ' + ' | '.join(f'ours {v}' for v in VARIANTS) + ' |',
+           '|---|---|---|' + '---|' * len(VARIANTS)]
+  for task in TASKS:
+    cells = [task] + [f'{paper[task, m][0]:.0f} ± {paper[task, m][1]:.0f}' for m in ('CCEM', 'TD-MPC')]
+    runs = []
+    for variant in VARIANTS:
+      run = os.path.join(RESULTS, task, variant)
+      if not os.path.exists(os.path.join(run, 'eval.csv')):
+        cells.append('not run')
+        continue
+      runs.append(run)
+      step, mean, std, n = ours_at(run)
+      note = '' if step == 100_000 else f' (at {step // 1000}k)'
+      cells.append(f'{mean:.0f} ± {std:.0f}, {n} seeds{note}')
+    lines.append('| ' + ' | '.join(cells) + ' |')
+    if runs:
+      points = {f'paper {m} @100k': (100_000,) + paper[task, m] for m in ('CCEM', 'TD-MPC')}
+      plot_runs(runs, os.path.join(RESULTS, f'{task}.png'), title=task, points=points)
+  lines += ['', 'Learning curves: ' + ', '.join(
+      f'[{t}]({t}.png)' for t in TASKS if os.path.exists(os.path.join(RESULTS, f'{t}.png')))]
+  with open(os.path.join(RESULTS, 'table2.md'), 'w') as f:
+    f.write('\n'.join(lines) + '\n')
+  print('\n'.join(lines))
+
+
+if __name__ == '__main__':
+  main()
