@@ -30,8 +30,9 @@ TASKS = (('finger', 'spin'), ('cartpole', 'swingup'), ('reacher', 'easy'), ('che
          ('walker', 'walk'), ('ball_in_cup', 'catch'))
 
 
-def dm_states(domain, task, n_states, seed=0, steps=30):
-  """dm_control env after reset + random actions; returns (env, qpos list, qvel list, rgb, seg)."""
+def dm_states(domain, task, n_states, seed=0, steps=30, render_dm=True):
+  """dm_control env after reset + random actions; returns (env, qpos, qvel, rgb, seg) (rgb and
+  seg empty without render_dm, for machines without OpenGL)."""
   env = suite.load(domain, task, task_kwargs={'random': seed})
   rng = np.random.default_rng(seed)
   spec = env.action_spec()
@@ -44,11 +45,13 @@ def dm_states(domain, task, n_states, seed=0, steps=30):
     physics.forward()
     qpos.append(physics.data.qpos.copy())
     qvel.append(physics.data.qvel.copy())
+    if not render_dm:
+      continue
     rgbs.append(physics.render(84, 84, camera_id=0))
     seg = physics.render(84, 84, camera_id=0, segmentation=True)
     geom = int(mujoco.mjtObj.mjOBJ_GEOM)
     segs.append(np.where(seg[..., 1] == geom, seg[..., 0], -1))
-  return env, np.stack(qpos), np.stack(qvel), np.stack(rgbs), np.stack(segs)
+  return env, np.stack(qpos), np.stack(qvel), np.array(rgbs), np.array(segs)
 
 
 def mjx_batch(mj_model, qpos, qvel):
@@ -84,7 +87,7 @@ def bench(domains, batches, reps=5):
   for domain, task in TASKS:
     if domain not in domains:
       continue
-    env, qpos, qvel, _, _ = dm_states(domain, task, 1)
+    env, qpos, qvel, _, _ = dm_states(domain, task, 1, render_dm=False)
     mj_model = env.physics.model.ptr
     mx, data = mjx_batch(mj_model, qpos, qvel)
     variants = [('rgb', {}), ('rgb no shadows/reflections', dict(shadows=False, reflections=False)),
