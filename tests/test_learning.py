@@ -1,0 +1,46 @@
+"""Learning, not only running: cartpole-swingup from states, 10k env steps on CPU, against a random policy.
+
+Margin: a uniform random policy (actions held for the task's 8-step action repeat) scores about 125 with a
+per-episode std of about 66 on this task (measured over 20 episodes; the test measures it again). We require
+the agent's 5-episode evaluation mean to exceed the random mean by 250, i.e. by about 4 per-episode stds and
+8 stds of a 5-episode mean: a random or broken agent cannot pass by luck. The agent reached 685 at 10k env
+steps when this test was written (BUILD_NOTES.md), so the margin also leaves room for seed-to-seed spread.
+"""
+import jax
+import jax.numpy as jnp
+
+from ccem_jax import envs, train
+from ccem_jax.config import Config
+
+# 500 seed steps (4000 env steps) of random actions, then 750 agent steps of planning and learning.
+LEARN = dict(task='cartpole-swingup', obs='state', env_steps=10_000, eval_every=10_000, eval_episodes=5,
+             seed_steps=500, horizon=5, horizon_schedule_steps=1000, std_schedule_steps=2000,
+             num_samples=256, num_elites=32, iterations=4, batch_size=128, mlp_dim=256, latent_dim=32,
+             enc_dim=128)
+MARGIN = 250.0
+
+
+def random_policy_return(task: str, episodes: int = 20) -> float:
+  env = envs.make_env(task, obs='state')
+  steps = env.episode_length // env.action_repeat
+
+  @jax.jit
+  def run(key):
+    key_reset, key_act = jax.random.split(key)
+    states = jax.vmap(env.reset)(jax.random.split(key_reset, episodes))
+
+    def step(carry, key_t):
+      states, ret = carry
+      actions = jax.random.uniform(key_t, (episodes, env.action_dim), minval=-1.0, maxval=1.0)
+      states = jax.vmap(env.step)(states, actions)
+      return (states, ret + states.reward), None
+    (_, ret), _ = jax.lax.scan(step, (states, jnp.zeros(episodes)), jax.random.split(key_act, steps))
+    return ret
+  return float(jnp.mean(run(jax.random.PRNGKey(123))))
+
+
+def test_cartpole_swingup_from_states_beats_random_policy(tmp_path):
+  random_return = random_policy_return('cartpole-swingup')
+  rows = train.train_and_evaluate(Config(**LEARN), str(tmp_path))
+  trained = rows[-1]['ret']
+  assert trained > random_return + MARGIN, (trained, random_return)
