@@ -121,8 +121,8 @@ def test_filtered_square_wave():
 
 
 @functools.lru_cache(maxsize=None)
-def _task(domain, task):
-  """Ours and dm_control's renders of 3 states of one episode: (seg, dm_seg, rgb, dm_rgb)."""
+def _states(domain, task):
+  """3 states of one dm_control episode: (mj_model, mjx model, batched mjx data, dm_seg, dm_rgb)."""
   env = suite.load(domain, task, task_kwargs={'random': 1})
   rng = np.random.default_rng(1)
   spec = env.action_spec()
@@ -140,10 +140,17 @@ def _task(domain, task):
     dm_seg.append(np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1))
   mx = mjx.put_model(_without_energy(mj_model))
   data = jax.tree.map(lambda *x: jnp.stack(x), *datas)
+  return mj_model, mx, data, np.stack(dm_seg), np.stack(dm_rgb)
+
+
+@functools.lru_cache(maxsize=None)
+def _task(domain, task):
+  """Ours and dm_control's renders of the 3 states: (seg, dm_seg, rgb, dm_rgb)."""
+  mj_model, mx, data, dm_seg, dm_rgb = _states(domain, task)
   renderer = render.make_renderer(mj_model, 84, 84, camera=0)
   seg = jax.jit(jax.vmap(renderer.segmentation, in_axes=(None, 0)))(mx, data)
   rgb = jax.jit(jax.vmap(renderer.rgb, in_axes=(None, 0)))(mx, data)
-  return np.asarray(seg), np.stack(dm_seg), np.asarray(rgb), np.stack(dm_rgb)
+  return np.asarray(seg), dm_seg, np.asarray(rgb), dm_rgb
 
 
 def _without_energy(mj_model):
@@ -171,6 +178,18 @@ def test_rgb_colours_match_dm_control(domain, task):
   assert rgb.dtype == np.uint8
   mad = np.abs(rgb.astype(np.float64) - dm_rgb.astype(np.float64)).mean(axis=(0, 1, 2))
   assert np.all(mad < RGB_MAD_BOUND), (domain, mad)
+
+
+@pytest.mark.parametrize('domain,task', [('reacher', 'easy'), ('walker', 'walk')])
+def test_fast_rgb_without_shadow_rays_and_reflections_stays_close(domain, task):
+  """The cheaper options keep MuJoCo's pass structure: measured +0.5 to 1.8 in mean |diff|."""
+  mj_model, mx, data, _, dm_rgb = _states(domain, task)
+  renderer = render.make_renderer(mj_model, 84, 84, shadows=False, reflections=False)
+  rgb = np.asarray(jax.jit(jax.vmap(renderer.rgb, in_axes=(None, 0)))(mx, data))
+  mad = np.abs(rgb.astype(np.float64) - dm_rgb.astype(np.float64)).mean(axis=(0, 1, 2))
+  assert np.all(mad < RGB_MAD_BOUND), (domain, mad)
+  _, _, full, _ = _task(domain, task)
+  assert np.any(rgb != full)  # The options do change the image.
 
 
 def test_rgb_jit_vmap_eight_states_no_nan_no_retrace():

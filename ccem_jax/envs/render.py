@@ -379,7 +379,8 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
       (later edits to it are not seen). Poses come from mjx.Data at render time.
     height, width: image size in pixels.
     camera: camera id or name (dm_control's camera_id).
-    shadows: cast shadow rays for lights with castshadow (as MuJoCo's default rendering).
+    shadows: cast shadow rays for lights with castshadow (as MuJoCo's default rendering); when
+      False those lights still get their own pass but light every point (one ray less per pixel).
     reflections: mirror the scene in the reflective floor (as MuJoCo's default rendering); one
       more ray per pixel.
   Returns:
@@ -497,7 +498,9 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
   l_cos_cutoff = jnp.asarray(np.cos(np.radians([mj_model.light_cutoff[i] for i in lights])),
                              jnp.float32)
   l_exponent = jnp.asarray([mj_model.light_exponent[i] for i in lights], jnp.float32)
-  l_shadow = np.array([bool(mj_model.light_castshadow[i]) and shadows for i in lights], bool)
+  # Lights with castshadow get their own pass (as mjr_render does with its default shadow flag);
+  # `shadows` only decides whether shadow rays are cast or every point counts as lit.
+  l_shadow = np.array([bool(mj_model.light_castshadow[i]) for i in lights], bool)
   head_on = bool(head.active)
 
   def light_poses(data) -> tuple[jax.Array, jax.Array]:
@@ -689,6 +692,9 @@ def make_renderer(mj_model: mujoco.MjModel, height: int = 84, width: int = 84,
     out = []
     for k in range(len(lights)):
       if not l_shadow[k]:
+        continue
+      if not shadows:
+        out.append(jnp.ones((point.shape[0], 1)))
         continue
       if l_directional[k]:
         to_light = jnp.broadcast_to(-l_dir[k], point.shape)
