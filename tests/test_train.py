@@ -2,6 +2,7 @@
 import csv
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -50,20 +51,34 @@ def test_smoke_run_pixels_writes_outputs(tmp_path, backend):
   assert np.isfinite(metrics[-1]['total']) and 'planner_std' in metrics[-1]
   assert Checkpointer(str(tmp_path)).latest_step() == 2
   from PIL import Image
-  with Image.open(tmp_path / 'video_640.gif') as gif:  # one evaluation episode: reset + 20 agent steps
-    assert gif.n_frames == 21 and gif.size == (84, 84)
+  with Image.open(tmp_path / 'video_640.gif') as gif:  # reset + 20 agent steps (PIL merges repeats)
+    assert 1 < gif.n_frames <= 21 and gif.size == (84, 84)
 
 
 def _cli_overrides(config_kwargs):
   return [f'--set={k}={v}' for k, v in config_kwargs.items()]
 
 
-def test_kill_after_first_checkpoint_and_resume_gives_same_eval_rows(tmp_path):
-  kwargs = dict(TINY, obs='state')
-  train.train_and_evaluate(Config(**kwargs), str(tmp_path / 'full'))
+STATE = dict(TINY, obs='state')
+
+
+@pytest.fixture(scope='module')
+def runs(tmp_path_factory):
+  """State-based runs shared by the tests below (each compiled once; the on-disk cache of conftest.py
+  serves the CLI subprocesses that compile the same programs)."""
+  root = tmp_path_factory.mktemp('runs')
+  out = {}
+  for name, kwargs in (('seed0', STATE), ('seed1', dict(STATE, seed=1)),
+                       ('four_seeds', dict(STATE, num_seeds=4))):
+    out[name] = root / name
+    train.train_and_evaluate(Config(**kwargs), str(out[name]))
+  return out
+
+
+def test_kill_after_first_checkpoint_and_resume_gives_same_eval_rows(tmp_path, runs):
   # A real kill: the CLI run is SIGKILLed as soon as its first checkpoint is complete.
   killed = tmp_path / 'killed'
-  proc = subprocess.Popen(CLI + [f'--workdir={killed}'] + _cli_overrides(kwargs), cwd=ROOT,
+  proc = subprocess.Popen(CLI + [f'--workdir={killed}'] + _cli_overrides(STATE), cwd=ROOT,
                           env=dict(os.environ, JAX_PLATFORMS='cpu'), stdout=subprocess.DEVNULL,
                           stderr=subprocess.DEVNULL)
   deadline = time.time() + 300
@@ -72,52 +87,51 @@ def test_kill_after_first_checkpoint_and_resume_gives_same_eval_rows(tmp_path):
     time.sleep(0.05)
   proc.kill()
   proc.wait()
-  # If the run got further than its first checkpoint, the test proves less: make sure it did not finish.
   assert Checkpointer(str(killed)).latest_step() in (1, 2)
   with open(killed / 'eval.csv', 'a') as f:  # a row written after the last checkpoint is dropped
     f.write('999999,0,123.0,1.0\n')
-  train.train_and_evaluate(Config(**kwargs), str(killed), resume=True)
-  assert read_eval(killed) == read_eval(tmp_path / 'full')
+  train.train_and_evaluate(Config(**STATE), str(killed), resume=True)
+  assert read_eval(killed) == read_eval(runs['seed0'])
 
 
-def test_unfinished_checkpoint_write_leaves_previous_usable(tmp_path):
-  config = Config(obs='state', **{**TINY, 'env_steps': 320})
-  train.train_and_evaluate(config, str(tmp_path))
-  # What a kill in the middle of orbax's write of checkpoint 2 leaves behind: a temporary folder.
-  os.makedirs(tmp_path / 'checkpoints' / '2.orbax-checkpoint-tmp-1234' / 'state')
-  ckpt = Checkpointer(str(tmp_path))
-  assert ckpt.latest_step() == 1
+def test_unfinished_checkpoint_write_leaves_previous_usable(tmp_path, runs):
+  workdir = tmp_path / 'run'
+  shutil.copytree(runs['seed0'], workdir)
+  # What a kill in the middle of orbax's write of checkpoint 3 leaves behind: a temporary folder.
+  os.makedirs(workdir / 'checkpoints' / '3.orbax-checkpoint-tmp-1234' / 'state')
+  ckpt = Checkpointer(str(workdir))
+  assert ckpt.latest_step() == 2
+  config = Config(**STATE)
   states = train.checkpointed(train.init_seeds(train.make_train(config)))
-  restored, meta = ckpt.restore(1, states, config)
-  assert meta['chunks_done'] == 1
+  restored, meta = ckpt.restore(2, states, config)
+  assert meta['chunks_done'] == 2
+  np.testing.assert_array_equal(restored['replay'].frames.shape, states['replay'].frames.shape)
 
 
-def test_corrupt_and_incompatible_checkpoints_name_the_file(tmp_path):
-  config = Config(obs='state', **{**TINY, 'env_steps': 320})
-  train.train_and_evaluate(config, str(tmp_path))
+def test_corrupt_and_incompatible_checkpoints_name_the_file(tmp_path, runs):
+  workdir = tmp_path / 'run'
+  shutil.copytree(runs['seed0'], workdir)
+  config = Config(**STATE)
   states = train.checkpointed(train.init_seeds(train.make_train(config)))
-  other = Config(obs='state', **{**TINY, 'env_steps': 320, 'latent_dim': 12})
-  with pytest.raises(CheckpointError, match=r'checkpoints/1.*latent_dim'):
-    Checkpointer(str(tmp_path)).restore(1, states, other)
-  for root, _, files in os.walk(tmp_path / 'checkpoints' / '1' / 'state'):
+  other = Config(**dict(STATE, latent_dim=12))
+  with pytest.raises(CheckpointError, match=r'checkpoints/2.*latent_dim'):
+    Checkpointer(str(workdir)).restore(2, states, other)
+  for root, _, files in os.walk(workdir / 'checkpoints' / '2' / 'state'):
     for name in files:
       with open(os.path.join(root, name), 'wb') as f:
         f.write(b'garbage')
-  with pytest.raises(CheckpointError, match=r'checkpoints/1'):
-    Checkpointer(str(tmp_path)).restore(1, states, config)
+  with pytest.raises(CheckpointError, match=r'checkpoints/2'):
+    Checkpointer(str(workdir)).restore(2, states, config)
 
 
-def test_seed_i_of_n_seed_run_equals_single_seed_run(tmp_path):
-  two = Config(obs='state', num_seeds=2, seed=0, **TINY)
-  one = Config(obs='state', num_seeds=1, seed=1, **TINY)
-  train.train_and_evaluate(two, str(tmp_path / 'two'))
-  train.train_and_evaluate(one, str(tmp_path / 'one'))
-  seed1 = [(s, r) for s, seed, r in read_eval(tmp_path / 'two') if seed == 1]
-  single = [(s, r) for s, seed, r in read_eval(tmp_path / 'one')]
+def test_seed_i_of_n_seed_run_equals_single_seed_run(runs):
+  seed1 = [(s, r) for s, seed, r in read_eval(runs['four_seeds']) if seed == 1]
+  single = [(s, r) for s, _, r in read_eval(runs['seed1'])]
+  assert [s for s, _ in seed1] == [s for s, _ in single]
   np.testing.assert_allclose([r for _, r in seed1], [r for _, r in single], rtol=1e-4, atol=1e-3)
-  m_two = [m for m in read_metrics(tmp_path / 'two') if m['seed'] == 1]
-  m_one = read_metrics(tmp_path / 'one')
-  for a, b in zip(m_two, m_one):
+  m_four = [m for m in read_metrics(runs['four_seeds']) if m['seed'] == 1]
+  m_one = read_metrics(runs['seed1'])
+  for a, b in zip(m_four, m_one):
     np.testing.assert_allclose(a['total'], b['total'], rtol=1e-4, atol=1e-5)
 
 
@@ -128,20 +142,17 @@ from ccem_jax import train
 from ccem_jax.config import Config
 config = Config(**json.loads(sys.argv[1]))
 assert jax.device_count() == 4, jax.device_count()
-trainer = train.make_train(config)
-states = train.init_seeds(trainer)
+states = train.init_seeds(train.make_train(config))
 assert len(states.key.sharding.device_set) == 4, states.key.sharding
 train.train_and_evaluate(config, sys.argv[2])
 '''
 
 
-def test_sharded_seeds_match_single_device(tmp_path):
-  config = dict(obs='state', num_seeds=4, **TINY)
+def test_sharded_seeds_match_single_device(tmp_path, runs):
   env = dict(os.environ, XLA_FLAGS='--xla_force_host_platform_device_count=4', JAX_PLATFORMS='cpu')
-  subprocess.run([sys.executable, '-c', SHARDED_SCRIPT, json.dumps(config), str(tmp_path / 'sharded')],
-                 check=True, env=env, cwd=ROOT)
-  train.train_and_evaluate(Config(**config), str(tmp_path / 'single'))
-  sharded, single = read_eval(tmp_path / 'sharded'), read_eval(tmp_path / 'single')
+  subprocess.run([sys.executable, '-c', SHARDED_SCRIPT, json.dumps(dict(STATE, num_seeds=4)),
+                  str(tmp_path / 'sharded')], check=True, env=env, cwd=ROOT)
+  sharded, single = read_eval(tmp_path / 'sharded'), read_eval(runs['four_seeds'])
   assert [r[:2] for r in sharded] == [r[:2] for r in single]
   np.testing.assert_allclose([r[2] for r in sharded], [r[2] for r in single], rtol=1e-4, atol=1e-3)
 
