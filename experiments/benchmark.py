@@ -107,7 +107,7 @@ def bench_update():
     batches = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,) + x.shape), batch)
     keys = jax.random.split(key, seeds)
     update = jax.jit(jax.vmap(agent.update))
-    seconds = _time(lambda s: update(s, batches, keys)[1]['total_loss'], states)
+    seconds = _time(lambda s: update(s, batches, keys)[1]['total'], states)
     _row('update', f'{config.obs} B={B} H={H} ({config.compute_dtype if hasattr(config, "compute_dtype") else "float32"})',
          seeds, seconds, seeds, 'updates', f'{seeds} seed(s) vmapped')
 
@@ -141,20 +141,27 @@ def bench_env():
 
 
 def bench_train():
+  """Whole training runs of two evaluation periods; the second period (compiled, with its evaluation)
+  gives the steady-state speed, the whole run the speed including compilation."""
   from ccem_jax import train
   for backend in _TRAIN_BACKENDS.value:
     for task in _TASKS.value:
       for seeds in map(int, _TRAIN_SEEDS.value):
         steps = _TRAIN_ENV_STEPS.value
         config = _config(task=task, obs=_OBS.value, backend=backend, num_seeds=seeds,
-                         env_steps=steps, eval_every=min(steps, 10_000))
+                         env_steps=steps, eval_every=steps // 2)
         with tempfile.TemporaryDirectory() as workdir:
           t0 = time.perf_counter()
           train.train_and_evaluate(config, workdir, log_stream=open(os.devnull, 'w'))
           seconds = time.perf_counter() - t0
-        agent_steps = seeds * steps // config.repeat
-        _row('train', f'{backend} {task} {_OBS.value} {steps} env steps (incl. compile, eval)', seeds,
-             seconds, agent_steps, 'agent-steps', f'{seeds * steps / seconds:,.0f} env steps/s')
+          with open(os.path.join(workdir, 'metrics.jsonl')) as f:
+            last = [json.loads(line) for line in f][-1]
+        period = config.eval_every / last['env_steps_per_s']
+        agent_steps = seeds * config.eval_every // config.repeat
+        _row('train', f'{backend} {task} {_OBS.value}, 2nd period of {config.eval_every} env steps',
+             seeds, period, agent_steps, 'agent-steps',
+             f'{seeds * config.eval_every / period:,.0f} env steps/s (all seeds); whole run incl. '
+             f'compile {seconds:.0f} s')
 
 
 def main(argv):
