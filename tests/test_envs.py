@@ -159,6 +159,15 @@ def test_dmc_backend_matches_mjx_shapes(task):
     dmc.step(state, np.full(dmc.action_dim, np.inf))
 
 
+def test_dmc_reset_key_reseeds_initial_state():
+  dmc = make_env('cartpole-swingup', 'dmc', 'state', seed=0)
+  first = dmc.reset(jax.random.PRNGKey(3)).data
+  dmc.reset()  # advances dm_control's own RandomState; the key reseeds it
+  np.testing.assert_array_equal(dmc.reset(jax.random.PRNGKey(3)).data, first)
+  np.testing.assert_array_equal(dmc.reset(jax.random.key(3)).data, first)
+  assert not np.array_equal(dmc.reset(jax.random.PRNGKey(4)).data, first)
+
+
 def test_dmc_pixels_shape_and_stack():
   dmc = make_env('cartpole-swingup', 'dmc', 'pixels', seed=0)
   state = dmc.reset()

@@ -2,15 +2,24 @@
 
 `suite.load(domain, task, task_kwargs={'random': seed})`; pixels from MuJoCo's renderer (EGL when
 MUJOCO_GL=egl) at camera 0, 3 stacked frames. The environment is stateful underneath: `reset(key)`
-ignores the key (dm_control's RandomState, seeded by `seed`, draws the initial state) and `step`
-must be given the latest state. `EnvState.data` is the flattened physics state
+reseeds dm_control's task RandomState from the key (so a run that stores its keys, e.g. in a checkpoint,
+replays the same initial states), `reset()` continues the RandomState seeded by `seed`; `step` must be
+given the latest state. `EnvState.data` is the flattened physics state
 (`physics.get_state()`, float64).
 """
 from __future__ import annotations
 
+import jax
 import numpy as np
 
 from ccem_jax.envs import base
+
+
+def _key_words(key) -> list[int]:
+  """The integers of a JAX key, typed (jax.random.key) or raw ((2,) uint32)."""
+  if jax.dtypes.issubdtype(getattr(key, 'dtype', None), jax.dtypes.prng_key):
+    key = jax.random.key_data(key)
+  return np.asarray(key, np.uint32).ravel().tolist()
 
 
 class DmcEnv:
@@ -47,8 +56,10 @@ class DmcEnv:
     return self.physics.render(self._img_size, self._img_size, camera_id=0)
 
   def reset(self, key=None) -> base.EnvState:
-    """New episode from dm_control's initial-state distribution (key unused: see module doc)."""
-    del key
+    """New episode from dm_control's initial-state distribution; a JAX key (raw (2,) uint32 or typed)
+    reseeds the task's RandomState first, None continues it."""
+    if key is not None:
+      self._env.task.random.seed(np.random.SeedSequence(_key_words(key)).generate_state(1)[0])
     time_step = self._env.reset()
     if self.obs_type == 'pixels':
       obs = np.tile(self._frame(), (1, 1, base.FRAME_STACK))
