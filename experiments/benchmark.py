@@ -126,7 +126,7 @@ def bench_env():
       seconds = _time(lambda s: step(s, actions).obs, states)
       frames = batch if _OBS.value == 'pixels' else 0
       _row('env', f'mjx {task} {_OBS.value} (x{env.action_repeat} physics repeat)', batch, seconds,
-           batch, 'control-steps', f'{frames / seconds:,.0f} frames/s' if frames else '')
+           batch, 'agent-steps', f'{frames / seconds:,.0f} frames/s' if frames else '')
     if _DMC.value and _OBS.value == 'pixels':
       env = envs.make_env(task, backend='dmc', obs='pixels')
       state = env.reset(jax.random.PRNGKey(0))
@@ -136,7 +136,7 @@ def bench_env():
       for _ in range(n):
         state = env.step(state, action)
       seconds = (time.perf_counter() - t0) / n
-      _row('env', f'dm_control {task} pixels (EGL render)', 1, seconds, 1, 'control-steps',
+      _row('env', f'dm_control {task} pixels (EGL render)', 1, seconds, 1, 'agent-steps',
            f'{1 / seconds:,.0f} frames/s')
 
 
