@@ -1,7 +1,7 @@
 r"""Train TD-MPC + CCEM from the command line.
 
   python experiments/train.py --task=cartpole-swingup --workdir=runs/cartpole
-  python experiments/train.py --preset=smoke --workdir=/tmp/smoke          # about a minute on CPU
+  python experiments/train.py --preset=smoke --workdir=/tmp/smoke          # ~2 min on CPU, mostly compile
   python experiments/train.py --num_seeds=5 --planner=tdmpc --nocontrastive # the TD-MPC baseline, 5 seeds
 
 Flags map onto ccem_jax.config.Config; every value is checked before any work starts. Results land in
@@ -12,6 +12,7 @@ import sys
 
 from absl import app
 from absl import flags
+from absl import logging
 
 from ccem_jax import config as config_lib
 
@@ -32,7 +33,8 @@ _PRESET = flags.DEFINE_string('preset', None, f'Named settings: {", ".join(("smo
 _VIDEO = flags.DEFINE_bool('video', False, 'Record one evaluation episode as <workdir>/video_<step>.gif.')
 _OVERRIDE = flags.DEFINE_multi_string('set', [], 'Any other Config field, as name=value.')
 
-# `--preset=smoke`: a tiny network, short episodes and a few hundred steps: about a minute on CPU.
+# `--preset=smoke`: a tiny network, short episodes and a few hundred steps. Measured: 139 s on the 2-core CPU,
+# most of it compilation (2026-12-12).
 PRESETS = {
     'smoke': dict(episode_length=200, env_steps=800, eval_every=400, eval_episodes=2, seed_steps=25,
                   horizon=3, horizon_schedule_steps=50, std_schedule_steps=50, num_samples=32,
@@ -71,6 +73,8 @@ def check_workdir(workdir, resume: bool) -> None:
 
 
 def main(argv):
+  if not flags.FLAGS['verbosity'].present:  # orbax logs every checkpoint step at INFO
+    logging.set_verbosity(logging.WARNING)
   if len(argv) > 1:
     sys.exit(f'error: unexpected arguments {argv[1:]}')
   try:
