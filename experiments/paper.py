@@ -13,12 +13,7 @@ import os
 import shutil
 import sys
 
-# XLA:CPU's concurrency-optimized scheduler deadlocked multi-seed pixel chunks on a 2-core CPU; turning it off
-# fixed them (BUILD_NOTES.md, "Known problem"). It only affects the CPU backend; set before JAX starts.
-if 'xla_cpu_enable_concurrency_optimized_scheduler' not in os.environ.get('XLA_FLAGS', ''):
-  os.environ['XLA_FLAGS'] = (os.environ.get('XLA_FLAGS', '') +
-                             ' --xla_cpu_enable_concurrency_optimized_scheduler=false').strip()
-
+import xla_cpu  # pylint: disable=unused-import  (sets XLA_FLAGS before JAX starts)
 from absl import app
 from absl import flags
 
