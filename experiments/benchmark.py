@@ -15,7 +15,7 @@ import sys
 import tempfile
 import time
 
-import xla_cpu  # pylint: disable=unused-import  (sets XLA_FLAGS before JAX starts)
+import ccem_jax  # pylint: disable=unused-import  (first: sets the XLA:CPU flag before JAX starts)
 from absl import app
 from absl import flags
 

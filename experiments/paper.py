@@ -13,7 +13,7 @@ import os
 import shutil
 import sys
 
-import xla_cpu  # pylint: disable=unused-import  (sets XLA_FLAGS before JAX starts)
+import ccem_jax  # pylint: disable=unused-import  (first: sets the XLA:CPU flag before JAX starts)
 from absl import app
 from absl import flags
 

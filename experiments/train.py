@@ -10,7 +10,7 @@ Flags map onto ccem_jax.config.Config; every value is checked before any work st
 import os
 import sys
 
-import xla_cpu  # pylint: disable=unused-import  (sets XLA_FLAGS before JAX starts)
+import ccem_jax  # pylint: disable=unused-import  (first: sets the XLA:CPU flag before JAX starts)
 from absl import app
 from absl import flags
 from absl import logging

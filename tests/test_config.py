@@ -1,5 +1,6 @@
 """Config validation, the per-task table, derived values and the ablation mapping."""
 import dataclasses
+import os
 
 import pytest
 
@@ -88,3 +89,15 @@ def test_paper_defaults():
 def test_config_is_frozen():
   with pytest.raises(dataclasses.FrozenInstanceError):
     Config().lr = 1.0  # type: ignore[misc]
+
+
+def test_import_turns_off_xla_cpu_concurrency_scheduler_unless_user_set_it():
+  import subprocess
+  import sys
+  code = 'import os, ccem_jax; print(os.environ["XLA_FLAGS"])'
+  env = {k: v for k, v in os.environ.items() if k != 'XLA_FLAGS'}
+  out = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True, check=True)
+  assert out.stdout.split() == ['--xla_cpu_enable_concurrency_optimized_scheduler=false']
+  env['XLA_FLAGS'] = '--xla_force_host_platform_device_count=2 --xla_cpu_enable_concurrency_optimized_scheduler=true'
+  out = subprocess.run([sys.executable, '-c', code], env=env, capture_output=True, text=True, check=True)
+  assert out.stdout.strip() == env['XLA_FLAGS']
