@@ -38,6 +38,7 @@ INTRINSIC_NORMS = ('squared', 'l2')
 DECAY_CLOCKS = ('env_step', 'update_step')
 INVERSE_REDUCTIONS = ('sum', 'mean')
 CONSISTENCY_REDUCTIONS = ('mean', 'sum')
+ENCODER_DTYPES = ('float32', 'bfloat16')
 
 # Named ablations of the paper (§V.E) as (planner, contrastive) pairs.
 VARIANTS: dict[str, dict[str, object]] = {
@@ -82,6 +83,7 @@ class Config:
   mlp_dim: int = 512  # Hidden width of dynamics, reward, Q, policy, inverse and action encoder.
   enc_dim: int = 256  # Hidden width of the state encoder.
   num_channels: int = 32  # Channels of every conv layer of the pixel encoder.
+  encoder_dtype: str = 'float32'  # Conv arithmetic: 'float32' or 'bfloat16' (params stay float32).
   action_feature_dim: int = 16  # Output of the action encoder g_psi (LayerNorm).
 
   # --- Planner (TD-MPC CEM) ---
@@ -196,6 +198,8 @@ class Config:
              self.intrinsic_decay_clock, ', '.join(DECAY_CLOCKS))
     _require(self.inverse_reduction in INVERSE_REDUCTIONS, 'inverse_reduction',
              self.inverse_reduction, ', '.join(INVERSE_REDUCTIONS))
+    _require(self.encoder_dtype in ENCODER_DTYPES, 'encoder_dtype', self.encoder_dtype,
+             ', '.join(ENCODER_DTYPES))
     _require(self.consistency_reduction in CONSISTENCY_REDUCTIONS, 'consistency_reduction',
              self.consistency_reduction, ', '.join(CONSISTENCY_REDUCTIONS))
     if self.intrinsic is not None:

@@ -49,9 +49,14 @@ class MLP(nn.Module):
 
 
 class PixelEncoder(nn.Module):
-  """x/255 - 0.5 -> 4 convs (k7 s2, k5 s2, k3 s2, k3 s2; ReLU) -> flatten -> linear latent_dim."""
+  """x/255 - 0.5 -> 4 convs (k7 s2, k5 s2, k3 s2, k3 s2; ReLU) -> flatten -> linear latent_dim.
+
+  `dtype` is the arithmetic of the convs (float32, or bfloat16 as an opt-in for speed); parameters and
+  the linear head stay float32, so z is float32 either way.
+  """
   num_channels: int
   latent_dim: int
+  dtype: Any = jnp.float32
 
   @nn.compact
   def __call__(self, obs):
@@ -59,9 +64,10 @@ class PixelEncoder(nn.Module):
     x = obs.reshape((-1,) + obs.shape[-3:]).astype(jnp.float32) / 255.0 - 0.5
     for kernel in (7, 5, 3, 3):
       x = nn.Conv(self.num_channels, (kernel, kernel), strides=(2, 2), padding='VALID',
-                  kernel_init=_conv_init, bias_init=nn.initializers.zeros)(x)
+                  kernel_init=_conv_init, bias_init=nn.initializers.zeros, dtype=self.dtype,
+                  param_dtype=jnp.float32)(x)
       x = nn.relu(x)
-    x = x.reshape((x.shape[0], -1))
+    x = x.reshape((x.shape[0], -1)).astype(jnp.float32)
     x = nn.Dense(self.latent_dim, kernel_init=_dense_init, bias_init=nn.initializers.zeros)(x)
     return x.reshape(batch_shape + (self.latent_dim,))
 
@@ -108,7 +114,7 @@ def make_networks(config: Config, obs_shape: Sequence[int], action_dim: int) -> 
   obs_shape = tuple(obs_shape)
   latent, mlp = config.latent_dim, config.mlp_dim
   if len(obs_shape) == 3:
-    encoder = PixelEncoder(config.num_channels, latent)
+    encoder = PixelEncoder(config.num_channels, latent, jnp.dtype(config.encoder_dtype))
   elif len(obs_shape) == 1:
     encoder = MLP((config.enc_dim, latent))
   else:

@@ -103,14 +103,34 @@ def bench_update():
   batch = Batch(obs=obs, action=jax.random.uniform(key, (H, B, action_dim), minval=-1, maxval=1),
                 reward=jax.random.uniform(key, (H, B)), weights=jnp.ones(B),
                 indices=jnp.arange(B, dtype=jnp.int32))
+  flops = _flops(jax.jit(agent.update), agent.init(key), batch, key)
+  peak = _PEAK_FLOPS.get(jax.devices()[0].device_kind)
   for seeds in map(int, _UPDATE_SEEDS.value):
     states = jax.vmap(agent.init)(jax.random.split(key, seeds))
     batches = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,) + x.shape), batch)
     keys = jax.random.split(key, seeds)
     update = jax.jit(jax.vmap(agent.update))
     seconds = _time(lambda s: update(s, batches, keys)[1]['total'], states)
-    _row('update', f'{config.obs} B={B} H={H} ({config.compute_dtype if hasattr(config, "compute_dtype") else "float32"})',
-         seeds, seconds, seeds, 'updates', f'{seeds} seed(s) vmapped')
+    note = f'{seeds} seed(s) vmapped; {flops / 1e9:.1f} GFLOP per seed (XLA cost analysis)'
+    if peak:
+      floor = seeds * flops / peak[1]
+      note += (f'; floor at {peak[0]} {peak[1] / 1e12:.0f} TFLOP/s {1e3 * floor:.3f} ms, '
+               f'measured/floor {seconds / floor:.1f}x')
+    _row('update', f'{config.obs} B={B} H={H}', seeds, seconds, seeds, 'updates', note)
+
+
+# Dense tensor-core peaks from NVIDIA's datasheets (SXM parts); XLA runs float32 dots and convolutions as
+# TF32 on these cards at JAX's default precision.
+_PEAK_FLOPS = {'NVIDIA H100 80GB HBM3': ('H100 SXM TF32', 494.7e12),
+               'NVIDIA H200': ('H200 TF32', 494.7e12)}
+
+
+def _flops(jitted, *args) -> float:
+  """FLOPs of one call, from XLA's cost analysis of the compiled program."""
+  cost = jitted.lower(*args).compile().cost_analysis()
+  if isinstance(cost, (list, tuple)):
+    cost = cost[0]
+  return float(cost.get('flops', float('nan')))
 
 
 def bench_env():

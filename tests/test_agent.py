@@ -291,3 +291,24 @@ def test_augment_shifts_each_image_independently():
   assert out.shape == images.shape and out.dtype == jnp.uint8
   distinct = {np.asarray(x).tobytes() for x in out.reshape((-1, 8, 8, 1))}
   assert len(distinct) > 10  # 48 images, 25 possible offsets.
+
+
+def test_bfloat16_encoder_keeps_float32_params_and_matches_float32_latents():
+  obs_shape = (40, 40, 9)
+  obs = jax.random.randint(jax.random.PRNGKey(3), (4,) + obs_shape, 0, 256).astype(jnp.uint8)
+  latents = {}
+  for dtype in ('float32', 'bfloat16'):
+    config = _config(obs='pixels', horizon=2, batch_size=4, encoder_dtype=dtype)
+    nets = make_networks(config, obs_shape, 2)
+    params = nets.init(jax.random.PRNGKey(0))
+    assert {leaf.dtype for leaf in jax.tree.leaves(params)} == {jnp.dtype(jnp.float32)}
+    latents[dtype] = jax.jit(nets.encode)(params['encoder'], obs)
+    assert latents[dtype].dtype == jnp.float32
+  # Same params (same init key); bfloat16 keeps 8 mantissa bits, so ~1% relative error per layer.
+  scale = float(jnp.max(jnp.abs(latents['float32'])))
+  np.testing.assert_allclose(latents['bfloat16'], latents['float32'], atol=0.05 * scale)
+  assert not np.array_equal(latents['bfloat16'], latents['float32'])
+  agent = _agent(_config(obs='pixels', horizon=2, batch_size=4, encoder_dtype='bfloat16'), obs_shape)
+  _, metrics = agent.update(agent.init(jax.random.PRNGKey(0)),
+                            _batch(jax.random.PRNGKey(1), obs_shape, 2, 4), jax.random.PRNGKey(2))
+  assert all(np.all(np.isfinite(v)) for v in metrics.values())

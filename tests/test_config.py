@@ -20,6 +20,7 @@ from ccem_jax.config import TASKS, VARIANTS, Config
     (dict(intrinsic_decay_clock='wall'), 'intrinsic_decay_clock', 'env_step, update_step'),
     (dict(inverse_reduction='max'), 'inverse_reduction', 'sum, mean'),
     (dict(consistency_reduction='max'), 'consistency_reduction', 'mean, sum'),
+    (dict(encoder_dtype='float16'), 'encoder_dtype', 'float32, bfloat16'),
     (dict(rho=1.5), 'rho', 'a number in [0, 1]'),
     (dict(episode_length=999), 'episode_length', 'a multiple of the action repeat 8'),
 ])
