@@ -39,6 +39,7 @@ DECAY_CLOCKS = ('env_step', 'update_step')
 INVERSE_REDUCTIONS = ('sum', 'mean')
 CONSISTENCY_REDUCTIONS = ('mean', 'sum')
 ENCODER_DTYPES = ('float32', 'bfloat16')
+SEED_UPDATES = ('map', 'vmap')
 
 # Named ablations of the paper (§V.E) as (planner, contrastive) pairs.
 VARIANTS: dict[str, dict[str, object]] = {
@@ -134,6 +135,7 @@ class Config:
   # --- Run ---
   seed: int = 0  # First seed; seed i of an N-seed run is seed + i.
   num_seeds: int = 1  # Seeds vmapped in one process.
+  seed_update: str = 'map'  # Updates of the seeds: 'map' one after another, 'vmap' batched together.
   env_steps: int = 100_000  # Environment steps of training.
   eval_every: int = 10_000  # Environment steps between evaluations.
   eval_episodes: int = 10  # Episodes per evaluation.
@@ -198,6 +200,7 @@ class Config:
              self.intrinsic_decay_clock, ', '.join(DECAY_CLOCKS))
     _require(self.inverse_reduction in INVERSE_REDUCTIONS, 'inverse_reduction',
              self.inverse_reduction, ', '.join(INVERSE_REDUCTIONS))
+    _require(self.seed_update in SEED_UPDATES, 'seed_update', self.seed_update, ', '.join(SEED_UPDATES))
     _require(self.encoder_dtype in ENCODER_DTYPES, 'encoder_dtype', self.encoder_dtype,
              ', '.join(ENCODER_DTYPES))
     _require(self.consistency_reduction in CONSISTENCY_REDUCTIONS, 'consistency_reduction',

@@ -1,13 +1,17 @@
 """Training: pure compiled chunks of collection + learning, and the one impure host driver.
 
 `make_train(config)` returns a `Trainer` of pure functions over a `RunState` (everything one seed carries
-between chunks). Seeds are a vmap over RunState; the agent step counter is shared by all seeds and passed
-unbatched, so the seed-phase and pre-training branches stay real `lax.cond`s under that vmap.
+between chunks), stacked over seeds on axis 0. The agent step counter is shared by all seeds and passed
+unbatched, so the seed-phase and pre-training branches stay real `lax.cond`s.
 
 On MJX one compiled chunk is `episodes_per_chunk` episodes: a `lax.scan` over episodes of a `lax.scan` over
 agent steps (plan -> env step with rendering -> replay insert -> one update). The host acts only between
 chunks (evaluation, logging, checkpoints). On dm_control (`backend='dmc'`) a host loop calls the same jitted
 plan, replay and update functions per agent step.
+
+Seeds: plan, env step and replay are vmapped over the seed axis; the update is vmapped too, or (the default,
+`seed_update='map'`) run seed after seed, because vmapping a convolution over per-seed weights makes it one
+grouped convolution, which XLA runs slowly (BUILD_NOTES.md, measured).
 
 Schedule (TD-MPC): uniform random actions for the first `seed_steps` agent steps; at the first episode that
 starts after them, `seed_steps` updates at once; from then on one update per agent step.
@@ -43,7 +47,7 @@ class RunState:
 
 
 class Trainer(NamedTuple):
-  """Pure pieces of training, for one seed unless the name says `_seeds`."""
+  """Pure pieces of training. `init` is for one seed; the others take every seed's state stacked on axis 0."""
   config: Config
   env: Any
   nets: networks_lib.Networks
@@ -52,7 +56,8 @@ class Trainer(NamedTuple):
   eval_planner: Any
   replay: Any
   init: Callable[[chex.PRNGKey], RunState]
-  # (run_state, agent step, key) -> (run_state, per-step metrics): one agent step after the env stepped.
+  # (run_states, obs_t, action_t, reward_t, obs_tp1 (all S, ...), agent step, learning) ->
+  # (run_states, per-step metrics (S,)): replay insert and, if learning, one update per seed.
   learn_step: Callable[..., tuple[RunState, dict]]
   # (run_states (S, ...), start agent step) -> (run_states, metrics stacked over steps), MJX only.
   chunk_seeds: Callable[..., tuple[RunState, dict]]
@@ -61,6 +66,12 @@ class Trainer(NamedTuple):
   # (params (S, ...), keys (S, 2), agent step) -> episode returns (S, eval_episodes), MJX only.
   evaluate_seeds: Callable[..., chex.Array]
   episodes_per_chunk: int
+
+
+def _seed_groups(num_seeds: int) -> int:
+  """Groups of seeds whose updates `seed_update='map'` runs one after another: one per device."""
+  devices = len(jax.devices())
+  return devices if devices > 1 and num_seeds % devices == 0 else 1
 
 
 def newest_frame(config: Config, obs: chex.Array) -> chex.Array:
@@ -92,77 +103,106 @@ def make_train(config: Config) -> Trainer:
     return RunState(agent=agent.init(key_agent), planner=planner.init(jnp.int32(0)), env=env_state,
                     replay=replay.init(), key=key_run)
 
-  def update(rs, key):
-    key_sample, key_update = jax.random.split(key)
-    batch = replay.sample(rs.replay, key_sample)
-    agent_state, metrics = agent.update(rs.agent, batch, key_update)
-    replay_state = replay.update_priorities(rs.replay, batch.indices, metrics['td_error'])
-    return rs.replace(agent=agent_state, replay=replay_state), metrics
+  num_groups = _seed_groups(config.num_seeds)
+
+  def update_seeds(rss, keys):
+    """One update of every seed (stacked on axis 0): replay sampling and priorities are vmapped; the
+    agent update is vmapped or, with `seed_update='map'`, run seed after seed (lax.map), which keeps
+    XLA from turning per-seed conv weights into one grouped convolution. With several devices the
+    seeds are split into one group per device and only the seeds within a group are mapped."""
+    keys = jax.vmap(jax.random.split)(keys)
+    batches = jax.vmap(replay.sample)(rss.replay, keys[:, 0])
+    if config.seed_update == 'vmap':
+      agent_states, metrics = jax.vmap(agent.update)(rss.agent, batches, keys[:, 1])
+    else:
+      grouped = lambda x: x.reshape((num_groups, -1) + x.shape[1:])
+      args = jax.tree.map(grouped, (rss.agent, batches, keys[:, 1]))
+      out = jax.vmap(lambda a: jax.lax.map(lambda b: agent.update(*b), a))(args)
+      agent_states, metrics = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
+    replay_states = jax.vmap(replay.update_priorities)(rss.replay, batches.indices,
+                                                       metrics['td_error'])
+    return rss.replace(agent=agent_states, replay=replay_states), metrics
 
   def _metric_shapes():
     rs = jax.eval_shape(init, jax.random.PRNGKey(0))
-    _, metrics = jax.eval_shape(update, rs, jax.random.PRNGKey(0))
+    rss = jax.tree.map(lambda x: jax.ShapeDtypeStruct((config.num_seeds,) + x.shape, x.dtype), rs)
+    keys = jax.ShapeDtypeStruct((config.num_seeds, 2), jnp.uint32)
+    _, metrics = jax.eval_shape(update_seeds, rss, keys)
     return metrics
 
   metric_shapes = _metric_shapes()
 
-  def learn_step(rs, obs_t, action_t, reward_t, obs_tp1, step, learning):
-    """Replay insert of one transition, then one update if `learning` (unbatched bool)."""
+  def insert(rs, obs_t, action_t, reward_t, obs_tp1, step):
+    """Replay insert of one transition of one seed; returns the state and the key of its update."""
     replay_state = replay.add(rs.replay, newest_frame(config, obs_t), action_t, reward_t,
                               newest_frame(config, obs_tp1))
     key, key_update = jax.random.split(rs.key)
     env_step = ((step + 1) * config.repeat).astype(jnp.int32)
-    rs = rs.replace(replay=replay_state, key=key,
-                    agent=rs.agent.replace(env_step=env_step))
+    return rs.replace(replay=replay_state, key=key,
+                      agent=rs.agent.replace(env_step=env_step)), key_update
 
-    def skip(rs, key):
-      del key
-      return rs, _zeros_like_shapes(metric_shapes)
+  def learn_step(rss, obs_t, action_t, reward_t, obs_tp1, step, learning):
+    """Replay insert of one transition per seed, then one update per seed if `learning` (unbatched)."""
+    rss, keys = jax.vmap(insert, in_axes=(0, 0, 0, 0, 0, None))(rss, obs_t, action_t, reward_t,
+                                                                 obs_tp1, step)
 
-    rs, metrics = jax.lax.cond(learning, update, skip, rs, key_update)
+    def skip(rss, keys):
+      del keys
+      return rss, _zeros_like_shapes(metric_shapes)
+
+    rss, metrics = jax.lax.cond(learning, update_seeds, skip, rss, keys)
     metrics = dict(metrics)
-    metrics['td_error'] = jnp.mean(metrics['td_error'])
+    metrics['td_error'] = jnp.mean(metrics['td_error'], axis=-1)
     metrics['reward'] = reward_t
-    return rs, metrics
+    return rss, metrics
 
-  def pretrain(rs):
-    """`seed_steps` updates on the seed-phase data (TD-MPC), for one seed."""
-    def body(rs, _):
-      key, key_update = jax.random.split(rs.key)
-      rs, _ = update(rs.replace(key=key), key_update)
-      return rs, None
-    rs, _ = jax.lax.scan(body, rs, None, length=config.seed_steps)
-    return rs
+  def pretrain(rss):
+    """`seed_steps` updates of every seed on the seed-phase data (TD-MPC)."""
+    def body(rss, _):
+      keys = jax.vmap(jax.random.split)(rss.key)
+      rss, _ = update_seeds(rss.replace(key=keys[:, 0]), keys[:, 1])
+      return rss, None
+    rss, _ = jax.lax.scan(body, rss, None, length=config.seed_steps)
+    return rss
 
-  def episode(rs, ep_start):
-    """One episode of one seed on MJX, starting at agent step `ep_start` (unbatched)."""
+  def begin_episode(rs, ep_start):
     key, key_reset = jax.random.split(rs.key)
-    rs = rs.replace(key=key, env=env.reset(key_reset), planner=planner.reset(rs.planner, ep_start))
+    return rs.replace(key=key, env=env.reset(key_reset), planner=planner.reset(rs.planner, ep_start))
+
+  def act(rs, step):
+    """Plan and step the environment for one seed."""
+    key, key_plan = jax.random.split(rs.key)
+    action, planner_state = planner.plan(rs.agent.params, rs.planner, rs.env.obs, key_plan, step)
+    env_state = env.step(rs.env, action)
+    return rs.replace(key=key, planner=planner_state), action, env_state
+
+  def episode(rss, ep_start):
+    """One episode of every seed on MJX, starting at agent step `ep_start` (unbatched)."""
+    rss = jax.vmap(begin_episode, in_axes=(0, None))(rss, ep_start)
     first_learning_episode = (ep_start >= config.seed_steps) & (
         ep_start - steps_per_episode < config.seed_steps)
-    rs = jax.lax.cond(first_learning_episode, pretrain, lambda rs: rs, rs)
+    rss = jax.lax.cond(first_learning_episode, pretrain, lambda rss: rss, rss)
     learning = ep_start >= config.seed_steps
 
-    def step_fn(rs, t):
+    def step_fn(rss, t):
       step = ep_start + t
-      key, key_plan = jax.random.split(rs.key)
-      action, planner_state = planner.plan(rs.agent.params, rs.planner, rs.env.obs, key_plan, step)
-      env_state = env.step(rs.env, action)
-      rs = rs.replace(key=key, planner=planner_state)
-      rs, metrics = learn_step(rs, rs.env.obs, action, env_state.reward, env_state.obs, step, learning)
-      metrics['planner_std'] = jnp.mean(planner_state.std)
-      metrics['env_invalid'] = env_state.invalid.astype(jnp.float32)
-      return rs.replace(env=env_state), metrics
+      rss, action, env_states = jax.vmap(act, in_axes=(0, None))(rss, step)
+      rss, metrics = learn_step(rss, rss.env.obs, action, env_states.reward, env_states.obs, step,
+                                learning)
+      metrics['planner_std'] = jnp.mean(rss.planner.std.reshape(config.num_seeds, -1), axis=-1)
+      metrics['env_invalid'] = env_states.invalid.astype(jnp.float32)
+      return rss.replace(env=env_states), metrics
 
-    return jax.lax.scan(step_fn, rs, jnp.arange(steps_per_episode, dtype=jnp.int32))
+    return jax.lax.scan(step_fn, rss, jnp.arange(steps_per_episode, dtype=jnp.int32))
 
-  def chunk(rs, start_step):
-    """`episodes_per_chunk` episodes of one seed; metrics stacked (episodes, steps)."""
+  def chunk(rss, start_step):
+    """`episodes_per_chunk` episodes of every seed; metrics (S, episodes, steps)."""
     starts = start_step + steps_per_episode * jnp.arange(episodes_per_chunk, dtype=jnp.int32)
-    return jax.lax.scan(episode, rs, starts)
+    rss, metrics = jax.lax.scan(episode, rss, starts)  # metrics (episodes, steps, S)
+    return rss, jax.tree.map(lambda x: jnp.moveaxis(x, 2, 0), metrics)
 
-  chunk_seeds = jax.jit(jax.vmap(chunk, in_axes=(0, None)), donate_argnums=0)
-  pretrain_seeds = jax.jit(jax.vmap(pretrain), donate_argnums=0)
+  chunk_seeds = jax.jit(chunk, donate_argnums=0)
+  pretrain_seeds = jax.jit(pretrain, donate_argnums=0)
 
   def evaluate_seeds(params, keys, step):
     """Returns (S, eval_episodes) of eval returns: seeds x episodes flattened into one env batch."""
@@ -272,8 +312,7 @@ class _DmcRunner:
     self._act = jax.jit(jax.vmap(act, in_axes=(0, 0, None)), donate_argnums=0)
     self._start = jax.jit(jax.vmap(start_episode, in_axes=(0, None)), donate_argnums=0)
     # Donated: the replay inside the state is updated in place instead of copied every step.
-    self._learn = jax.jit(jax.vmap(trainer.learn_step, in_axes=(0, 0, 0, 0, 0, None, None)),
-                          donate_argnums=0)
+    self._learn = jax.jit(trainer.learn_step, donate_argnums=0)
     self._pretrain = trainer.pretrain
     plan = jax.vmap(eval_planner.plan, in_axes=(0, 0, 0, 0, None))
     self._eval_plan = jax.jit(plan)
@@ -301,7 +340,7 @@ class _DmcRunner:
         reward = np.asarray([s.reward for s in env_states], np.float32)
         states, metrics = self._learn(states, obs, action, reward, obs_tp1,
                                       jnp.int32(ep_start + t), learning)
-        metrics['planner_std'] = jnp.mean(states.planner.std, axis=-1)
+        metrics['planner_std'] = jnp.mean(states.planner.std.reshape(config.num_seeds, -1), axis=-1)
         metrics['env_invalid'] = jnp.asarray([s.invalid for s in env_states], jnp.float32)
         episode.append(metrics)
       per_step.append(jax.tree.map(lambda *x: jnp.stack(x, axis=1), *episode))

@@ -1,13 +1,15 @@
 """The same functional interface on dm_control itself (host-side numpy, not jittable).
 
 `suite.load(domain, task, task_kwargs={'random': seed})`; pixels from MuJoCo's renderer (EGL when
-MUJOCO_GL=egl) at camera 0, 3 stacked frames. The environment is stateful underneath: `reset(key)`
+MUJOCO_GL=egl; on a machine without a display, MUJOCO_GL defaults to egl when unset) at camera 0, 3 stacked frames. The environment is stateful underneath: `reset(key)`
 reseeds dm_control's task RandomState from the key (so a run that stores its keys, e.g. in a checkpoint,
 replays the same initial states), `reset()` continues the RandomState seeded by `seed`; `step` must be
 given the latest state. `EnvState.data` is the flattened physics state
 (`physics.get_state()`, float64).
 """
 from __future__ import annotations
+
+import os
 
 import jax
 import numpy as np
@@ -27,6 +29,8 @@ class DmcEnv:
 
   def __init__(self, domain: str, task_name: str, *, name: str, obs: str, seed: int,
                action_repeat: int, episode_length: int, img_size: int):
+    if obs == 'pixels' and not os.environ.get('DISPLAY'):
+      os.environ.setdefault('MUJOCO_GL', 'egl')  # GLFW (MuJoCo's default) needs a display.
     from dm_control import suite  # pylint: disable=import-outside-toplevel
     self.task = name
     self.obs_type = obs
