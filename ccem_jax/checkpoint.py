@@ -16,9 +16,9 @@ import orbax.checkpoint as ocp
 
 from ccem_jax.config import Config
 
-# Fields that may differ between a run and its resumption (they change neither the state nor its shapes;
-# env_steps does: it bounds the replay capacity).
-RESUMABLE_FIELDS = ('eval_episodes',)
+# Fields that may differ between a run and its resumption (they change neither the state nor its shapes
+# nor the numbers; env_steps does change shapes: it bounds the replay capacity).
+RESUMABLE_FIELDS = ('eval_episodes', 'seed_update')
 
 
 class CheckpointError(RuntimeError):

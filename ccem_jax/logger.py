@@ -66,6 +66,11 @@ class RunLogger:
       self._stream.write(line + '\n')
     self._stream.flush()
 
+  def message(self, text: str) -> None:
+    """One line of text on its own line."""
+    self._stream.write(('\n' if self._stream.isatty() else '') + text + '\n')
+    self._stream.flush()
+
 
 def _jsonable(v):
   if isinstance(v, float):

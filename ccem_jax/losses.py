@@ -12,6 +12,14 @@ import jax
 import jax.numpy as jnp
 
 
+def _squared_error(x: chex.Array, y: chex.Array, reduction: str) -> chex.Array:
+  """sum or mean over the last axis of (x - y)^2, for two vectors of the same shape."""
+  chex.assert_rank([x, y], 1)
+  chex.assert_equal_shape([x, y])
+  sq = jnp.square(x - y)
+  return jnp.sum(sq) if reduction == 'sum' else jnp.mean(sq)
+
+
 def inverse_loss(a_pred: chex.Array, a: chex.Array, reduction: str) -> chex.Array:
   """Eq. 2, the ICM inverse-model loss ||a~_t - a_t||^2.
 
@@ -22,10 +30,7 @@ def inverse_loss(a_pred: chex.Array, a: chex.Array, reduction: str) -> chex.Arra
   Returns:
     () loss.
   """
-  chex.assert_rank([a_pred, a], 1)
-  chex.assert_equal_shape([a_pred, a])
-  sq = jnp.square(a_pred - a)
-  return jnp.sum(sq) if reduction == 'sum' else jnp.mean(sq)
+  return _squared_error(a_pred, a, reduction)
 
 
 def prediction_error(z_pred_tp1: chex.Array, z_tp1: chex.Array, norm: str) -> chex.Array:
@@ -161,10 +166,7 @@ def consistency_loss(z_pred_tp1: chex.Array, z_target_tp1: chex.Array, reduction
   Returns:
     () loss.
   """
-  chex.assert_rank([z_pred_tp1, z_target_tp1], 1)
-  chex.assert_equal_shape([z_pred_tp1, z_target_tp1])
-  sq = jnp.square(z_pred_tp1 - z_target_tp1)
-  return jnp.mean(sq) if reduction == 'mean' else jnp.sum(sq)
+  return _squared_error(z_pred_tp1, z_target_tp1, reduction)
 
 
 def rho_weighted_sum(losses: chex.Array, rho: float) -> chex.Array:

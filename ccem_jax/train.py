@@ -9,9 +9,9 @@ agent steps (plan -> env step with rendering -> replay insert -> one update). Th
 chunks (evaluation, logging, checkpoints). On dm_control (`backend='dmc'`) a host loop calls the same jitted
 plan, replay and update functions per agent step.
 
-Seeds: plan, env step and replay are vmapped over the seed axis; the update is vmapped too, or (the default,
-`seed_update='map'`) run seed after seed, because vmapping a convolution over per-seed weights makes it one
-grouped convolution, which XLA runs slowly (BUILD_NOTES.md, measured).
+Seeds: plan, env step and replay are vmapped over the seed axis; the update is vmapped too, or run seed after
+seed (`seed_update='map'`, the default on GPU): a convolution vmapped over per-seed weights becomes one grouped
+convolution, which on an H100 made 5 seeds' pixel updates 7.5x slower than running them one by one.
 
 Schedule (TD-MPC): uniform random actions for the first `seed_steps` agent steps; at the first episode that
 starts after them, `seed_steps` updates at once; from then on one update per agent step.
@@ -61,11 +61,21 @@ class Trainer(NamedTuple):
   learn_step: Callable[..., tuple[RunState, dict]]
   # (run_states (S, ...), start agent step) -> (run_states, metrics stacked over steps), MJX only.
   chunk_seeds: Callable[..., tuple[RunState, dict]]
+  # (run_states, agent step) -> (run_states, actions, next env states): plan + env step, MJX only.
+  act_seeds: Callable[..., tuple[RunState, chex.Array, Any]]
   # (run_states, agent step) -> run_states after `seed_steps` updates (end of the seed phase).
   pretrain: Callable[..., RunState]
   # (params (S, ...), keys (S, 2), agent step) -> episode returns (S, eval_episodes), MJX only.
   evaluate_seeds: Callable[..., chex.Array]
   episodes_per_chunk: int
+
+
+def resolve_seed_update(seed_update: str) -> str:
+  """'auto' -> 'map' on GPU (5 pixel seeds on an H100: 65 ms mapped vs 483 ms vmapped per update) and
+  'vmap' elsewhere (XLA:CPU runs convolutions inside loops slowly, mapped ones worst)."""
+  if seed_update != 'auto':
+    return seed_update
+  return 'map' if jax.default_backend() == 'gpu' else 'vmap'
 
 
 def _seed_groups(num_seeds: int) -> int:
@@ -104,6 +114,7 @@ def make_train(config: Config) -> Trainer:
                     replay=replay.init(), key=key_run)
 
   num_groups = _seed_groups(config.num_seeds)
+  seed_update = resolve_seed_update(config.seed_update)
 
   def update_seeds(rss, keys):
     """One update of every seed (stacked on axis 0): replay sampling and priorities are vmapped; the
@@ -112,7 +123,7 @@ def make_train(config: Config) -> Trainer:
     seeds are split into one group per device and only the seeds within a group are mapped."""
     keys = jax.vmap(jax.random.split)(keys)
     batches = jax.vmap(replay.sample)(rss.replay, keys[:, 0])
-    if config.seed_update == 'vmap':
+    if seed_update == 'vmap':
       agent_states, metrics = jax.vmap(agent.update)(rss.agent, batches, keys[:, 1])
     else:
       grouped = lambda x: x.reshape((num_groups, -1) + x.shape[1:])
@@ -231,7 +242,8 @@ def make_train(config: Config) -> Trainer:
 
   return Trainer(config=config, env=env, nets=nets, agent=agent, planner=planner,
                  eval_planner=eval_planner, replay=replay, init=init, learn_step=learn_step,
-                 chunk_seeds=chunk_seeds, pretrain=pretrain_seeds,
+                 chunk_seeds=chunk_seeds, act_seeds=jax.vmap(act, in_axes=(0, None)),
+                 pretrain=pretrain_seeds,
                  evaluate_seeds=jax.jit(evaluate_seeds) if on_mjx else None,
                  episodes_per_chunk=episodes_per_chunk)
 
@@ -421,10 +433,13 @@ def checkpointed(states: RunState) -> dict:
 
 
 def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, video: bool = False,
-                       log_stream=None) -> list[dict]:
+                       log_stream=None, time_limit_s: float | None = None) -> list[dict]:
   """Runs training with evaluation, logging and checkpoints. The only impure function of training.
 
   With `video`, the last evaluation also writes `<workdir>/video_<env_step>.gif` (seed 0, one episode).
+  With `time_limit_s`, no chunk is started that would end (at the pace of the previous chunk, checkpoint
+  included) after that many seconds from the call: the run stops at its last checkpoint, to be continued
+  with `resume=True` (for machines that limit the length of one command).
   Returns the evaluation rows written. Raises DivergenceError on a non-finite loss (no checkpoint of the
   diverged chunk is written) and checkpoint.CheckpointError for an unusable checkpoint on resume.
   """
@@ -451,8 +466,13 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
   seeds = [config.seed + i for i in range(config.num_seeds)]
   rows = []
   wall_start = time.time()
+  last_chunk_s = 0.0
   for c in range(chunks_done, num_chunks):
     t0 = time.time()
+    if time_limit_s is not None and c > chunks_done and t0 - wall_start + last_chunk_s > time_limit_s:
+      logger.message(f'time limit: stopped after env step {c * config.eval_every} of {config.env_steps}; '
+                     f'continue with --resume')
+      break
     start_step = c * steps_per_chunk
     states, metrics = run_chunk(states, jnp.int32(start_step))
     metrics = jax.device_get(metrics)
@@ -477,11 +497,12 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
                               **row) for s, row in zip(seeds, summaries)])
     ckpt.save(c + 1, checkpointed(states), {'config': config_dict(config), 'chunks_done': c + 1,
                               'env_step': env_step})
+    last_chunk_s = time.time() - t0
     rows.extend(dict(env_step=env_step, seed=s, ret=float(r)) for s, r in zip(seeds, mean_returns))
     logger.progress(env_step, config.env_steps, config.eval_every / chunk_time,
                     f'eval return {mean_returns.mean():.1f}')
   ckpt.close()
-  if video and rows:
+  if video and rows and len(rows) // config.num_seeds + chunks_done == num_chunks:
     seed0 = jax.tree.map(lambda x: x[0], states.agent.params)
     frames = record_episode(trainer, seed0, eval_keys(config, num_chunks)[0], num_chunks * steps_per_chunk)
     save_gif(frames, os.path.join(workdir, f'video_{config.env_steps}.gif'))

@@ -19,7 +19,8 @@ import ccem_jax  # pylint: disable=unused-import  (first: sets the XLA:CPU flag 
 from absl import app
 from absl import flags
 
-_PARTS = flags.DEFINE_list('parts', ['plan', 'update', 'env', 'train'], 'plan, update, env, train.')
+_PARTS = flags.DEFINE_list('parts', ['plan', 'update', 'env', 'loop', 'train'],
+                           'plan, update, env, loop (time per part inside the compiled loop), train.')
 _TASKS = flags.DEFINE_list('tasks', ['cartpole-swingup'], 'Tasks for env and train parts.')
 _PLANNERS = flags.DEFINE_list('planners', ['ccem', 'tdmpc'], 'Scoring functions for the plan part.')
 _PLAN_BATCHES = flags.DEFINE_list('plan_batches', ['1', '64'], 'Env batch sizes for the plan part.')
@@ -28,6 +29,7 @@ _UPDATE_BATCH = flags.DEFINE_integer('update_batch', 256, 'Batch size of the upd
 _UPDATE_SEEDS = flags.DEFINE_list('update_seeds', ['1'], 'Seeds vmapped in the update part.')
 _TRAIN_SEEDS = flags.DEFINE_list('train_seeds', ['1', '5'], 'Seeds of the end-to-end part.')
 _TRAIN_ENV_STEPS = flags.DEFINE_integer('train_env_steps', 20_000, 'Env steps of the train part.')
+_LOOP_STEPS = flags.DEFINE_integer('loop_steps', 50, 'Agent steps per timed call of the loop part.')
 _TRAIN_BACKENDS = flags.DEFINE_list('train_backends', ['mjx'], 'mjx and/or dmc for the train part.')
 _OBS = flags.DEFINE_string('obs', 'pixels', 'pixels or state.')
 _DMC = flags.DEFINE_bool('dmc', True, "Also measure dm_control's frames/s in the env part.")
@@ -43,6 +45,10 @@ def _row(part, what, batch, seconds, unit_count, unit, note=''):
                    per_s=unit_count / seconds if seconds > 0 else float('nan'), unit=unit, note=note))
   print(f'{part:7s} {what:42s} batch {batch:>5} {1e3 * seconds:10.3f} ms '
         f'{unit_count / seconds:14,.0f} {unit}/s {note}', flush=True)
+  if _JSON_OUT.value:  # rewritten after every row, so a run cut short keeps what it measured
+    import jax
+    with open(_JSON_OUT.value, 'w') as f:
+      json.dump(dict(devices=str(jax.devices()), rows=ROWS), f, indent=1)
 
 
 def _time(fn, *args, repeats=None):
@@ -104,30 +110,50 @@ def bench_update():
                 reward=jax.random.uniform(key, (H, B)), weights=jnp.ones(B),
                 indices=jnp.arange(B, dtype=jnp.int32))
   flops = _flops(jax.jit(agent.update), agent.init(key), batch, key)
+  if config.obs == 'pixels':  # The encoder's share: its passes in one update, alone.
+    enc = agent.init(key).params['encoder']
+    online = jnp.zeros(((H + 1) * B,) + obs_shape, jnp.uint8)
+    target = jnp.zeros((H * B,) + obs_shape, jnp.uint8)
+    forward = jax.jit(lambda p, o, t: (nets.encode(p, o).sum(), nets.encode(p, t).sum()))
+    seconds = _time(forward, enc, online, target)
+    _row('update', f'  encoder forward, {(2 * H + 1) * B} images', 1, seconds, 1, 'calls',
+         f'{_flops(forward, enc, online, target) / 1e9:.1f} GFLOP')
+    grad = jax.jit(jax.grad(lambda p, o: jnp.sum(nets.encode(p, o) ** 2)))
+    seconds = _time(grad, enc, online)
+    _row('update', f'  encoder forward+backward, {(H + 1) * B} images', 1, seconds, 1, 'calls',
+         f'{_flops(grad, enc, online) / 1e9:.1f} GFLOP')
   peak = _PEAK_FLOPS.get(jax.devices()[0].device_kind)
   for seeds in map(int, _UPDATE_SEEDS.value):
     states = jax.vmap(agent.init)(jax.random.split(key, seeds))
     batches = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,) + x.shape), batch)
     keys = jax.random.split(key, seeds)
-    update = jax.jit(jax.vmap(agent.update))
-    seconds = _time(lambda s: update(s, batches, keys)[1]['total'], states)
-    note = f'{seeds} seed(s) vmapped; {flops / 1e9:.1f} GFLOP per seed (XLA cost analysis)'
-    if peak:
-      floor = seeds * flops / peak[1]
-      note += (f'; floor at {peak[0]} {peak[1] / 1e12:.0f} TFLOP/s {1e3 * floor:.3f} ms, '
-               f'measured/floor {seconds / floor:.1f}x')
-    _row('update', f'{config.obs} B={B} H={H}', seeds, seconds, seeds, 'updates', note)
+    ways = {'vmap': jax.vmap(agent.update),
+            'map': lambda s, b, k: jax.lax.map(lambda a: agent.update(*a), (s, b, k))}
+    for way in (['vmap', 'map'] if seeds > 1 else ['vmap']):
+      update = jax.jit(ways[way])
+      seconds = _time(lambda s: update(s, batches, keys)[1]['total'], states)
+      note = (f'{seeds} seed(s) {way}ped; {flops / 1e9:.1f} GFLOP per seed (XLA cost analysis)'
+              if seeds > 1 else f'1 seed; {flops / 1e9:.1f} GFLOP (XLA cost analysis)')
+      if peak:
+        bf16 = config.encoder_dtype == 'bfloat16'
+        rate = peak[2] if bf16 else peak[1]
+        floor = seeds * flops / rate
+        note += (f'; floor at {peak[0]} {"BF16" if bf16 else "TF32"} {rate / 1e12:.0f} TFLOP/s '
+                 f'{1e3 * floor:.3f} ms, measured/floor {seconds / floor:.1f}x')
+      _row('update', f'{config.obs} B={B} H={H} {config.encoder_dtype} conv', seeds, seconds, seeds,
+           'updates', note)
 
 
-# Dense tensor-core peaks from NVIDIA's datasheets (SXM parts); XLA runs float32 dots and convolutions as
-# TF32 on these cards at JAX's default precision.
-_PEAK_FLOPS = {'NVIDIA H100 80GB HBM3': ('H100 SXM TF32', 494.7e12),
-               'NVIDIA H200': ('H200 TF32', 494.7e12)}
+# Dense tensor-core peaks (TF32, BF16) from NVIDIA's datasheets (SXM parts); XLA runs float32 dots and
+# convolutions as TF32 on these cards at JAX's default precision.
+_PEAK_FLOPS = {'NVIDIA H100 80GB HBM3': ('H100 SXM', 494.7e12, 989.4e12),
+               'NVIDIA H200': ('H200', 494.7e12, 989.4e12)}
 
 
 def _flops(jitted, *args) -> float:
-  """FLOPs of one call, from XLA's cost analysis of the compiled program."""
-  cost = jitted.lower(*args).compile().cost_analysis()
+  """FLOPs of one call, from XLA's cost analysis of the lowered (not yet compiled) program: the same count
+  on every backend (a compiled GPU program hides its cuDNN convolutions from the analysis)."""
+  cost = jitted.lower(*args).cost_analysis()
   if isinstance(cost, (list, tuple)):
     cost = cost[0]
   return float(cost.get('flops', float('nan')))
@@ -161,6 +187,55 @@ def bench_env():
            f'{1 / seconds:,.0f} frames/s')
 
 
+def bench_loop():
+  """Time per agent step of the pieces of a training chunk, each a compiled lax.scan over --loop_steps
+  agent steps of all seeds (MJX, full horizon past the seed phase): env step alone; plan + env step;
+  plus replay insert; plus one update per seed (the whole training step). Differences between rows are
+  the cost of each piece inside the loop, where the real chunk runs it."""
+  import jax
+  import jax.numpy as jnp
+  from ccem_jax import train
+  T = _LOOP_STEPS.value
+  for task in _TASKS.value:
+    for seeds in map(int, _TRAIN_SEEDS.value):
+      config = _config(task=task, obs=_OBS.value, num_seeds=seeds)
+      trainer = train.make_train(config)
+      env = trainer.env
+      rss = train.init_seeds(trainer)
+      step0 = config.seed_steps + config.horizon_schedule_steps
+
+      def scan(body):
+        def run(rss):
+          return jax.lax.scan(lambda c, t: (body(c, step0 + t), None), rss,
+                              jnp.arange(T, dtype=jnp.int32))[0]
+        return jax.jit(run)
+
+      def env_only(rss, step):
+        del step
+        zeros = jnp.zeros((seeds, env.action_dim))
+        return rss.replace(env=jax.vmap(env.step)(rss.env, zeros))
+
+      def plan_env(rss, step):
+        rss, _, env_states = trainer.act_seeds(rss, step)
+        return rss.replace(env=env_states)
+
+      def with_learning(learning):
+        def body(rss, step):
+          old_obs = rss.env.obs
+          rss, action, es = trainer.act_seeds(rss, step)
+          rss, _ = trainer.learn_step(rss, old_obs, action, es.reward, es.obs, step, learning)
+          return rss.replace(env=es)
+        return body
+
+      pieces = [('env step', env_only), ('plan + env step', plan_env),
+                ('plan + env step + replay insert', with_learning(jnp.bool_(False))),
+                ('whole training step (+ update)', with_learning(jnp.bool_(True)))]
+      for name, body in pieces:
+        seconds = _time(scan(body), rss, repeats=min(_REPEATS.value, 3)) / T
+        _row('loop', f'{task} {name} (seed_update={train.resolve_seed_update(config.seed_update)})',
+             seeds, seconds, seeds, 'agent-steps', f'{1e3 * seconds:.2f} ms per agent step')
+
+
 def bench_train():
   """Whole training runs of two evaluation periods; the second period (compiled, with its evaluation)
   gives the steady-state speed, the whole run the speed including compilation."""
@@ -191,7 +266,8 @@ def main(argv):
   import jax
   print(f'# devices: {jax.devices()}  jax {jax.__version__}  '
         f'{time.strftime("%Y-%m-%d %H:%M", time.gmtime())} UTC', flush=True)
-  parts = {'plan': bench_plan, 'update': bench_update, 'env': bench_env, 'train': bench_train}
+  parts = {'plan': bench_plan, 'update': bench_update, 'env': bench_env, 'loop': bench_loop,
+           'train': bench_train}
   for part in _PARTS.value:
     if part not in parts:
       sys.exit(f'error: invalid parts={part!r}: allowed {", ".join(parts)}')

@@ -1,7 +1,10 @@
 r"""Runs of the paper's Table 2 and ablations, one (task, variant) per call, and their collection.
 
-On the GPU machine (one device command per run; outputs under $OUT):
-  python experiments/paper.py run --task=cartpole-swingup --variant=ccem --out=$OUT
+On the GPU machine (outputs under $OUT):
+  JAX_COMPILATION_CACHE_DIR=/tmp/jax_cache python experiments/paper.py run --task=cartpole-swingup \
+      --variant=ccem --out=$OUT
+A run that does not fit one command stops at its last checkpoint before --time_limit_s; the same command again
+(on the still-warm machine, whose /tmp and compilation cache survive) resumes it.
 Back here, store the small CSV/JSONL files in the repo:
   python experiments/paper.py collect --src=/path/to/fetched/files
 
@@ -27,6 +30,10 @@ _ENV_STEPS = flags.DEFINE_integer('env_steps', 100_000, 'Environment steps.')
 _OUT = flags.DEFINE_string('out', None, 'Folder for the run outputs (run mode).')
 _SRC = flags.DEFINE_string('src', None, 'Folder with fetched outputs (collect mode).')
 _SET = flags.DEFINE_multi_string('set', [], 'Other Config fields, name=value.')
+_TIME_LIMIT = flags.DEFINE_float('time_limit_s', 540, 'Start no evaluation period that would end after this '
+                                 'many seconds; the run stops at its last checkpoint and the next call '
+                                 'with the same flags resumes it (on a machine kept warm).')
+_WORKROOT = flags.DEFINE_string('workroot', '/tmp', 'Run folders live here (<workroot>/<run name>).')
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
@@ -42,9 +49,9 @@ def run() -> None:
                                           num_seeds=_SEEDS.value, env_steps=_ENV_STEPS.value,
                                           **overrides)
   name = run_name(config.task, _VARIANT.value, config.backend)
-  workdir = os.path.join('/tmp', name)
+  workdir = os.path.join(_WORKROOT.value, name)
   try:
-    train.train_and_evaluate(config, workdir)
+    train.train_and_evaluate(config, workdir, resume=True, time_limit_s=_TIME_LIMIT.value)
   finally:  # whatever was evaluated comes back, also from a run cut short
     os.makedirs(_OUT.value, exist_ok=True)
     for part in ('eval.csv', 'metrics.jsonl'):

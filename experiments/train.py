@@ -33,6 +33,8 @@ _RESUME = flags.DEFINE_bool('resume', False, 'Continue the run in --workdir from
 _PRESET = flags.DEFINE_string('preset', None, f'Named settings: {", ".join(("smoke",))}.')
 _VIDEO = flags.DEFINE_bool('video', False, 'Record one evaluation episode as <workdir>/video_<step>.gif.')
 _OVERRIDE = flags.DEFINE_multi_string('set', [], 'Any other Config field, as name=value.')
+_TIME_LIMIT = flags.DEFINE_float('time_limit_s', None, 'Start no evaluation period that would end after '
+                                 'this many seconds; stop at the last checkpoint (continue with --resume).')
 
 # `--preset=smoke`: a tiny network, short episodes and a few hundred steps. Measured: 139 s on the 2-core CPU,
 # most of it compilation (2026-12-12).
@@ -81,12 +83,15 @@ def main(argv):
   try:
     config = build_config()
     check_workdir(_WORKDIR.value, _RESUME.value)
+    if _TIME_LIMIT.value is not None and not _TIME_LIMIT.value >= 0:
+      raise ValueError(f'invalid time_limit_s={_TIME_LIMIT.value!r}: allowed a number of seconds >= 0')
   except ValueError as e:
     sys.exit(f'error: {e}')
   from ccem_jax import train  # heavy imports only once the flags are known to be good
   from ccem_jax.checkpoint import CheckpointError
   try:
-    train.train_and_evaluate(config, _WORKDIR.value, resume=_RESUME.value, video=_VIDEO.value)
+    train.train_and_evaluate(config, _WORKDIR.value, resume=_RESUME.value, video=_VIDEO.value,
+                             time_limit_s=_TIME_LIMIT.value)
   except (train.DivergenceError, CheckpointError) as e:
     sys.exit(f'error: {e}')
 

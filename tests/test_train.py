@@ -94,6 +94,16 @@ def test_kill_after_first_checkpoint_and_resume_gives_same_eval_rows(tmp_path, r
   assert read_eval(killed) == read_eval(runs['seed0'])
 
 
+def test_time_limit_stops_at_a_checkpoint_and_resume_finishes_the_same_run(tmp_path, runs):
+  # time_limit_s=0: every call runs one evaluation period (the first is always run) and stops.
+  rows = train.train_and_evaluate(Config(**STATE), str(tmp_path), time_limit_s=0)
+  assert [r['env_step'] for r in rows] == [320]
+  assert Checkpointer(str(tmp_path)).latest_step() == 1
+  rows = train.train_and_evaluate(Config(**STATE), str(tmp_path), resume=True, time_limit_s=0)
+  assert [r['env_step'] for r in rows] == [640]
+  assert read_eval(tmp_path) == read_eval(runs['seed0'])
+
+
 def test_unfinished_checkpoint_write_leaves_previous_usable(tmp_path, runs):
   workdir = tmp_path / 'run'
   shutil.copytree(runs['seed0'], workdir)
@@ -149,8 +159,12 @@ train.train_and_evaluate(config, sys.argv[2])
 
 
 def test_sharded_seeds_match_single_device(tmp_path, runs):
+  # Sharded over 4 devices with the seeds' updates mapped (one group per device), against the
+  # single-device run with vmapped updates ('auto' on CPU): both the sharding and the two update
+  # paths must give the same numbers.
   env = dict(os.environ, XLA_FLAGS='--xla_force_host_platform_device_count=4', JAX_PLATFORMS='cpu')
-  subprocess.run([sys.executable, '-c', SHARDED_SCRIPT, json.dumps(dict(STATE, num_seeds=4)),
+  config = dict(STATE, num_seeds=4, seed_update='map')
+  subprocess.run([sys.executable, '-c', SHARDED_SCRIPT, json.dumps(config),
                   str(tmp_path / 'sharded')], check=True, env=env, cwd=ROOT)
   sharded, single = read_eval(tmp_path / 'sharded'), read_eval(runs['four_seeds'])
   assert [r[:2] for r in sharded] == [r[:2] for r in single]
