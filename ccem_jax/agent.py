@@ -152,7 +152,11 @@ def make_agent(config: Config, nets: Networks) -> Agent:
     if obs.ndim == 5:  # (H+1, B, height, width, channels) pixels; states are not augmented.
       obs = augment(obs, key_aug, config.shift_pad)
     # One augmentation draw per observation is shared by every consumer of it.
-    z_obs = nets.encode(params['encoder'], obs)  # (H+1, B, L)
+    if config.use_intrinsic:  # Eq. 9 moves the encoder through every h(o_t).
+      z_obs = nets.encode(params['encoder'], obs)  # (H+1, B, L)
+    else:  # Only z_0 carries a gradient: the other H encodings skip the backward pass (same values).
+      z_obs = jnp.concatenate([nets.encode(params['encoder'], obs[:1]),
+                               sg(nets.encode(params['encoder'], obs[1:]))])
     z_target_tp1 = sg(nets.encode(state.target_params['encoder'], obs[1:]))  # (H, B, L)
 
     # Eq. 3: curiosity of the forward model on online latents of real observations, no gradient.

@@ -312,3 +312,24 @@ def test_bfloat16_encoder_keeps_float32_params_and_matches_float32_latents():
   _, metrics = agent.update(agent.init(jax.random.PRNGKey(0)),
                             _batch(jax.random.PRNGKey(1), obs_shape, 2, 4), jax.random.PRNGKey(2))
   assert all(np.all(np.isfinite(v)) for v in metrics.values())
+
+
+def test_encoding_without_gradient_past_z0_changes_no_gradient():
+  # Without intrinsic reward only z_0 carries a gradient, so the update encodes o_1..o_H without one.
+  # Against the full-gradient path (intrinsic on, but C = 0 and no inverse loss, so the same loss):
+  # every gradient but the inverse model's must be the same.
+  split = _config(planner='tdmpc')
+  full = _config(planner='tdmpc', intrinsic=True, intrinsic_weight=0.0, inverse_coef=0.0)
+  assert not split.use_intrinsic and full.use_intrinsic
+  batch = _batch(jax.random.PRNGKey(2))
+  grads = {}
+  for name, config in (('split', split), ('full', full)):
+    agent = _agent(config)
+    state = agent.init(jax.random.PRNGKey(0))
+    params = _perturbed(state.params, jax.random.PRNGKey(1))
+    grads[name] = jax.jit(jax.grad(
+        lambda p: agent.losses(p, state, batch, jax.random.PRNGKey(3))['total']))(params)
+  for group in ALL - {'inverse'}:
+    for a, b in zip(jax.tree.leaves(grads['split'][group]), jax.tree.leaves(grads['full'][group])):
+      np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
+  assert _moved({'encoder': grads['split']['encoder']}) == {'encoder'}
