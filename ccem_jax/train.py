@@ -451,10 +451,12 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
   ckpt = Checkpointer(workdir)
   states = init_seeds(trainer)
   chunks_done = 0
+  wall_offset = 0.0  # Wall time of the run before this call (resumed runs count on from their checkpoint).
   if resume and ckpt.latest_step() is not None:
     saved, meta = ckpt.restore(ckpt.latest_step(), checkpointed(states), config)
     states = states.replace(**saved)
     chunks_done = int(meta['chunks_done'])
+    wall_offset = float(meta.get('wall_s', 0.0))
     logger.truncate_after(chunks_done * config.eval_every)
   if config.backend == 'mjx':
     run_chunk, evaluate = trainer.chunk_seeds, trainer.evaluate_seeds
@@ -489,14 +491,14 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
           f'{ckpt.path(ckpt.latest_step()) if ckpt.latest_step() else "none"}')
     end_step = start_step + steps_per_chunk
     returns = np.asarray(evaluate(states.agent.params, eval_keys(config, c), jnp.int32(end_step)))
-    wall = time.time() - wall_start
+    wall = time.time() - wall_start + wall_offset
     chunk_time = time.time() - t0
     mean_returns = returns.mean(axis=1)
     logger.eval_rows(env_step, seeds, mean_returns, wall)
     logger.metrics_rows([dict(env_step=env_step, seed=s, env_steps_per_s=config.eval_every / chunk_time,
                               **row) for s, row in zip(seeds, summaries)])
     ckpt.save(c + 1, checkpointed(states), {'config': config_dict(config), 'chunks_done': c + 1,
-                              'env_step': env_step})
+                              'env_step': env_step, 'wall_s': wall})
     last_chunk_s = time.time() - t0
     rows.extend(dict(env_step=env_step, seed=s, ret=float(r)) for s, r in zip(seeds, mean_returns))
     logger.progress(env_step, config.env_steps, config.eval_every / chunk_time,

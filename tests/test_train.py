@@ -102,6 +102,9 @@ def test_time_limit_stops_at_a_checkpoint_and_resume_finishes_the_same_run(tmp_p
   rows = train.train_and_evaluate(Config(**STATE), str(tmp_path), resume=True, time_limit_s=0)
   assert [r['env_step'] for r in rows] == [640]
   assert read_eval(tmp_path) == read_eval(runs['seed0'])
+  with open(tmp_path / 'eval.csv', newline='') as f:  # wall time counts on across the resume
+    walls = [float(r['wall_time']) for r in csv.DictReader(f)]
+  assert walls[1] > walls[0] > 0
 
 
 def test_unfinished_checkpoint_write_leaves_previous_usable(tmp_path, runs):
