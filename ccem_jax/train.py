@@ -57,7 +57,8 @@ class Trainer(NamedTuple):
   replay: Any
   init: Callable[[chex.PRNGKey], RunState]
   # (run_states, obs_t, action_t, reward_t, obs_tp1 (all S, ...), agent step, learning) ->
-  # (run_states, per-step metrics (S,)): replay insert and, if learning, one update per seed.
+  # (run_states, per-step metrics (S,) incl. planner_std): replay insert and, if learning, one update per
+  # seed.
   learn_step: Callable[..., tuple[RunState, dict]]
   # (run_states (S, ...), start agent step) -> (run_states, metrics stacked over steps), MJX only.
   chunk_seeds: Callable[..., tuple[RunState, dict]]
@@ -165,6 +166,7 @@ def make_train(config: Config) -> Trainer:
     metrics = dict(metrics)
     metrics['td_error'] = jnp.mean(metrics['td_error'], axis=-1)
     metrics['reward'] = reward_t
+    metrics['planner_std'] = jnp.mean(rss.planner.std.reshape(config.num_seeds, -1), axis=-1)
     return rss, metrics
 
   def pretrain(rss):
@@ -187,6 +189,8 @@ def make_train(config: Config) -> Trainer:
     env_state = env.step(rs.env, action)
     return rs.replace(key=key, planner=planner_state), action, env_state
 
+  act_seeds = jax.vmap(act, in_axes=(0, None))
+
   def episode(rss, ep_start):
     """One episode of every seed on MJX, starting at agent step `ep_start` (unbatched)."""
     rss = jax.vmap(begin_episode, in_axes=(0, None))(rss, ep_start)
@@ -197,10 +201,9 @@ def make_train(config: Config) -> Trainer:
 
     def step_fn(rss, t):
       step = ep_start + t
-      rss, action, env_states = jax.vmap(act, in_axes=(0, None))(rss, step)
+      rss, action, env_states = act_seeds(rss, step)
       rss, metrics = learn_step(rss, rss.env.obs, action, env_states.reward, env_states.obs, step,
                                 learning)
-      metrics['planner_std'] = jnp.mean(rss.planner.std.reshape(config.num_seeds, -1), axis=-1)
       metrics['env_invalid'] = env_states.invalid.astype(jnp.float32)
       return rss.replace(env=env_states), metrics
 
@@ -242,7 +245,7 @@ def make_train(config: Config) -> Trainer:
 
   return Trainer(config=config, env=env, nets=nets, agent=agent, planner=planner,
                  eval_planner=eval_planner, replay=replay, init=init, learn_step=learn_step,
-                 chunk_seeds=chunk_seeds, act_seeds=jax.vmap(act, in_axes=(0, None)),
+                 chunk_seeds=chunk_seeds, act_seeds=act_seeds,
                  pretrain=pretrain_seeds,
                  evaluate_seeds=jax.jit(evaluate_seeds) if on_mjx else None,
                  episodes_per_chunk=episodes_per_chunk)
@@ -352,7 +355,6 @@ class _DmcRunner:
         reward = np.asarray([s.reward for s in env_states], np.float32)
         states, metrics = self._learn(states, obs, action, reward, obs_tp1,
                                       jnp.int32(ep_start + t), learning)
-        metrics['planner_std'] = jnp.mean(states.planner.std.reshape(config.num_seeds, -1), axis=-1)
         metrics['env_invalid'] = jnp.asarray([s.invalid for s in env_states], jnp.float32)
         episode.append(metrics)
       per_step.append(jax.tree.map(lambda *x: jnp.stack(x, axis=1), *episode))
@@ -469,11 +471,13 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
   rows = []
   wall_start = time.time()
   last_chunk_s = 0.0
+  stopped_early = False
   for c in range(chunks_done, num_chunks):
     t0 = time.time()
     if time_limit_s is not None and c > chunks_done and t0 - wall_start + last_chunk_s > time_limit_s:
       logger.message(f'time limit: stopped after env step {c * config.eval_every} of {config.env_steps}; '
                      f'continue with --resume')
+      stopped_early = True
       break
     start_step = c * steps_per_chunk
     states, metrics = run_chunk(states, jnp.int32(start_step))
@@ -504,7 +508,7 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
     logger.progress(env_step, config.env_steps, config.eval_every / chunk_time,
                     f'eval return {mean_returns.mean():.1f}')
   ckpt.close()
-  if video and rows and len(rows) // config.num_seeds + chunks_done == num_chunks:
+  if video and rows and not stopped_early:
     seed0 = jax.tree.map(lambda x: x[0], states.agent.params)
     frames = record_episode(trainer, seed0, eval_keys(config, num_chunks)[0], num_chunks * steps_per_chunk)
     save_gif(frames, os.path.join(workdir, f'video_{config.env_steps}.gif'))

@@ -1,7 +1,8 @@
 """The same functional interface on dm_control itself (host-side numpy, not jittable).
 
 `suite.load(domain, task, task_kwargs={'random': seed})`; pixels from MuJoCo's renderer (EGL when
-MUJOCO_GL=egl; on a machine without a display, MUJOCO_GL defaults to egl when unset) at camera 0, 3 stacked frames. The environment is stateful underneath: `reset(key)`
+MUJOCO_GL=egl, the default when it is unset and there is no display) at camera 0, 3 stacked frames. The
+environment is stateful underneath: `reset(key)`
 reseeds dm_control's task RandomState from the key (so a run that stores its keys, e.g. in a checkpoint,
 replays the same initial states), `reset()` continues the RandomState seeded by `seed`; `step` must be
 given the latest state. `EnvState.data` is the flattened physics state
