@@ -30,11 +30,15 @@ _UPDATE_SEEDS = flags.DEFINE_list('update_seeds', ['1'], 'Seeds vmapped in the u
 _TRAIN_SEEDS = flags.DEFINE_list('train_seeds', ['1', '5'], 'Seeds of the end-to-end part.')
 _TRAIN_ENV_STEPS = flags.DEFINE_integer('train_env_steps', 20_000, 'Env steps of the train part.')
 _LOOP_STEPS = flags.DEFINE_integer('loop_steps', 50, 'Agent steps per timed call of the loop part.')
+_LOOP_PIECES = flags.DEFINE_list('loop_pieces', ['env', 'plan', 'insert', 'update'],
+                                 'Rows of the loop part: env; + plan; + insert; + update.')
 _TRAIN_BACKENDS = flags.DEFINE_list('train_backends', ['mjx'], 'mjx and/or dmc for the train part.')
 _OBS = flags.DEFINE_string('obs', 'pixels', 'pixels or state.')
 _DMC = flags.DEFINE_bool('dmc', True, "Also measure dm_control's frames/s in the env part.")
 _REPEATS = flags.DEFINE_integer('repeats', 10, 'Timed calls per measurement.')
 _JSON_OUT = flags.DEFINE_string('json_out', None, 'Write the rows as JSON here too.')
+_PROFILE = flags.DEFINE_bool('profile', False, 'After each timing, trace one more call and print its '
+                             'device time per HLO op (experiments/profile_ops.py).')
 _SET = flags.DEFINE_multi_string('set', [], 'Config overrides name=value (e.g. compute_dtype=bfloat16).')
 
 ROWS = []
@@ -45,21 +49,34 @@ def _row(part, what, batch, seconds, unit_count, unit, note=''):
                    per_s=unit_count / seconds if seconds > 0 else float('nan'), unit=unit, note=note))
   print(f'{part:7s} {what:42s} batch {batch:>5} {1e3 * seconds:10.3f} ms '
         f'{unit_count / seconds:14,.0f} {unit}/s {note}', flush=True)
+  if _PENDING_PROFILE:
+    ROWS[-1]['profile'] = list(_PENDING_PROFILE)
+    print('\n'.join(_PENDING_PROFILE), flush=True)
+    _PENDING_PROFILE.clear()
   if _JSON_OUT.value:  # rewritten after every row, so a run cut short keeps what it measured
     import jax
     with open(_JSON_OUT.value, 'w') as f:
       json.dump(dict(devices=str(jax.devices()), rows=ROWS), f, indent=1)
 
 
-def _time(fn, *args, repeats=None):
+def _time(jitted, *args, repeats=None):
+  """Median seconds per call of `jitted` (compiled once here, then warmed up); with --profile, the
+  device time per HLO op of one more call is printed after the timing row."""
   import jax
-  jax.block_until_ready(fn(*args))
+  compiled = jitted.lower(*args).compile()
+  jax.block_until_ready(compiled(*args))
   times = []
   for _ in range(repeats or _REPEATS.value):
     t0 = time.perf_counter()
-    jax.block_until_ready(fn(*args))
+    jax.block_until_ready(compiled(*args))
     times.append(time.perf_counter() - t0)
+  if _PROFILE.value:
+    from profile_ops import profile
+    _PENDING_PROFILE.extend(profile(compiled, *args))
   return statistics.median(times)
+
+
+_PENDING_PROFILE = []  # printed after the next row, so each profile sits under its timing
 
 
 def _config(**kw):
@@ -131,7 +148,7 @@ def bench_update():
             'map': lambda s, b, k: jax.lax.map(lambda a: agent.update(*a), (s, b, k))}
     for way in (['vmap', 'map'] if seeds > 1 else ['vmap']):
       update = jax.jit(ways[way])
-      seconds = _time(lambda s: update(s, batches, keys)[1]['total'], states)
+      seconds = _time(jax.jit(lambda s: update(s, batches, keys)[1]['total']), states)
       note = (f'{seeds} seed(s) {way}ped; {flops / 1e9:.1f} GFLOP per seed (XLA cost analysis)'
               if seeds > 1 else f'1 seed; {flops / 1e9:.1f} GFLOP (XLA cost analysis)')
       if peak:
@@ -151,12 +168,13 @@ _PEAK_FLOPS = {'NVIDIA H100 80GB HBM3': ('H100 SXM', 494.7e12, 989.4e12),
 
 
 def _flops(jitted, *args) -> float:
-  """FLOPs of one call, from XLA's cost analysis of the lowered (not yet compiled) program: the same count
-  on every backend (a compiled GPU program hides its cuDNN convolutions from the analysis)."""
-  cost = jitted.lower(*args).cost_analysis()
+  """FLOPs of one call, from XLA's cost analysis of the program lowered for the CPU (not compiled): the
+  same count whatever the device (a compiled GPU program hides its cuDNN convolutions from the analysis,
+  and a program lowered for the GPU has no cost analysis)."""
+  cost = jitted.trace(*args).lower(lowering_platforms=('cpu',)).cost_analysis()
   if isinstance(cost, (list, tuple)):
     cost = cost[0]
-  return float(cost.get('flops', float('nan')))
+  return float(cost.get('flops', float('nan'))) if cost else float('nan')
 
 
 def bench_env():
@@ -170,7 +188,7 @@ def bench_env():
       states = jax.jit(jax.vmap(env.reset))(keys)
       actions = jax.random.uniform(jax.random.PRNGKey(1), (batch, env.action_dim), minval=-1, maxval=1)
       step = jax.jit(jax.vmap(env.step))
-      seconds = _time(lambda s: step(s, actions).obs, states)
+      seconds = _time(jax.jit(lambda s: step(s, actions).obs), states)
       frames = batch if _OBS.value == 'pixels' else 0
       _row('env', f'mjx {task} {_OBS.value} (x{env.action_repeat} physics repeat)', batch, seconds,
            batch, 'agent-steps', f'{frames / seconds:,.0f} frames/s' if frames else '')
@@ -227,10 +245,13 @@ def bench_loop():
           return rss.replace(env=es)
         return body
 
-      pieces = [('env step', env_only), ('plan + env step', plan_env),
-                ('plan + env step + replay insert', with_learning(jnp.bool_(False))),
-                ('whole training step (+ update)', with_learning(jnp.bool_(True)))]
-      for name, body in pieces:
+      pieces = {'env': ('env step', env_only), 'plan': ('plan + env step', plan_env),
+                'insert': ('plan + env step + replay insert', with_learning(jnp.bool_(False))),
+                'update': ('whole training step (+ update)', with_learning(jnp.bool_(True)))}
+      for piece in _LOOP_PIECES.value:
+        if piece not in pieces:
+          sys.exit(f'error: invalid loop_pieces={piece!r}: allowed {", ".join(pieces)}')
+        name, body = pieces[piece]
         seconds = _time(scan(body), rss, repeats=min(_REPEATS.value, 3)) / T
         _row('loop', f'{task} {name} (seed_update={train.resolve_seed_update(config.seed_update)})',
              seeds, seconds, seeds, 'agent-steps', f'{1e3 * seconds:.2f} ms per agent step')
