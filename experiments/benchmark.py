@@ -19,8 +19,9 @@ import ccem_jax  # pylint: disable=unused-import  (first: sets the XLA:CPU flag 
 from absl import app
 from absl import flags
 
-_PARTS = flags.DEFINE_list('parts', ['plan', 'update', 'env', 'loop', 'train'],
-                           'plan, update, env, loop (time per part inside the compiled loop), train.')
+_PARTS = flags.DEFINE_list('parts', ['plan', 'update', 'env', 'physics', 'loop', 'train'],
+                           'plan, update, env, physics (one sub-step, our line search vs MJX\'s), '
+                           'loop (time per part inside the compiled loop), train.')
 _TASKS = flags.DEFINE_list('tasks', ['cartpole-swingup'], 'Tasks for env and train parts.')
 _PLANNERS = flags.DEFINE_list('planners', ['ccem', 'tdmpc'], 'Scoring functions for the plan part.')
 _PLAN_BATCHES = flags.DEFINE_list('plan_batches', ['1', '64'], 'Env batch sizes for the plan part.')
@@ -148,7 +149,8 @@ def bench_update():
             'map': lambda s, b, k: jax.lax.map(lambda a: agent.update(*a), (s, b, k))}
     for way in (['vmap', 'map'] if seeds > 1 else ['vmap']):
       update = jax.jit(ways[way])
-      seconds = _time(jax.jit(lambda s: update(s, batches, keys)[1]['total']), states)
+      # The whole new state is returned: returning only a loss would let XLA drop the backward pass.
+      seconds = _time(jax.jit(lambda s: update(s, batches, keys)), states)
       note = (f'{seeds} seed(s) {way}ped; {flops / 1e9:.1f} GFLOP per seed (XLA cost analysis)'
               if seeds > 1 else f'1 seed; {flops / 1e9:.1f} GFLOP (XLA cost analysis)')
       if peak:
@@ -168,10 +170,13 @@ _PEAK_FLOPS = {'NVIDIA H100 80GB HBM3': ('H100 SXM', 494.7e12, 989.4e12),
 
 
 def _flops(jitted, *args) -> float:
-  """FLOPs of one call, from XLA's cost analysis of the program lowered for the CPU (not compiled): the
+  """FLOPs of one call, from XLA's cost analysis of the program lowered (not compiled) for the CPU: the
   same count whatever the device (a compiled GPU program hides its cuDNN convolutions from the analysis,
-  and a program lowered for the GPU has no cost analysis)."""
-  cost = jitted.trace(*args).lower(lowering_platforms=('cpu',)).cost_analysis()
+  and jax 0.11.2 gives no cost analysis for a program lowered for the GPU)."""
+  import jax
+  cpu = jax.devices('cpu')[0]
+  with jax.default_device(cpu):
+    cost = jitted.lower(*jax.device_put(args, cpu)).cost_analysis()
   if isinstance(cost, (list, tuple)):
     cost = cost[0]
   return float(cost.get('flops', float('nan'))) if cost else float('nan')
@@ -205,9 +210,33 @@ def bench_env():
            f'{1 / seconds:,.0f} frames/s')
 
 
+def bench_physics():
+  """One physics sub-step (mj_step2 + mj_step1, no rendering) from states reached by random actions,
+  with our while-loop line search (envs/base.py) and with MJX's own scan of `ls_iterations` conds."""
+  import jax
+  import numpy as np
+  from ccem_jax import envs
+  from ccem_jax.envs import base
+  for task in _TASKS.value:
+    env = envs.make_env(task, backend='mjx', obs='state')
+    m, n = env.mjx_model, env.mjx_task.n_sub_steps
+    for batch in map(int, _ENV_BATCHES.value):
+      states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), batch))
+      actions = jax.random.uniform(jax.random.PRNGKey(1), (batch, env.action_dim), minval=-1, maxval=1)
+      states = jax.jit(jax.vmap(env.step))(states, actions)  # moving, with contacts where the task has them
+      ctrl = jax.vmap(base.action_to_ctrl, in_axes=(0, None))(
+          actions, np.asarray(env.mj_model.actuator_ctrlrange, np.float32))
+      for name, physics_step in (('while-loop line search (ours)', base.physics_step),
+                                 ("MJX's scan line search", base.physics_step.__wrapped__)):
+        step = jax.jit(jax.vmap(lambda d, c, f=physics_step: f(m, d.replace(ctrl=c), n)))
+        seconds = _time(step, states.data, ctrl)
+        _row('physics', f'mjx {task} x{n} sub-steps, {name}', batch, seconds, batch, 'env-steps')
+
+
 def bench_loop():
   """Time per agent step of the pieces of a training chunk, each a compiled lax.scan over --loop_steps
-  agent steps of all seeds (MJX, full horizon past the seed phase): env step alone; plan + env step;
+  agent steps of all seeds (MJX, full horizon past the seed phase): env step alone (random actions);
+  plan + env step;
   plus replay insert; plus one update per seed (the whole training step). Differences between rows are
   the cost of each piece inside the loop, where the real chunk runs it."""
   import jax
@@ -229,9 +258,10 @@ def bench_loop():
         return jax.jit(run)
 
       def env_only(rss, step):
-        del step
-        zeros = jnp.zeros((seeds, env.action_dim))
-        return rss.replace(env=jax.vmap(env.step)(rss.env, zeros))
+        # Random actions, not zeros: a resting system leaves the constraint solver almost no work.
+        actions = jax.random.uniform(jax.random.fold_in(jax.random.PRNGKey(0), step),
+                                     (seeds, env.action_dim), minval=-1, maxval=1)
+        return rss.replace(env=jax.vmap(env.step)(rss.env, actions))
 
       def plan_env(rss, step):
         rss, _, env_states = trainer.act_seeds(rss, step)
@@ -287,7 +317,8 @@ def main(argv):
   import jax
   print(f'# devices: {jax.devices()}  jax {jax.__version__}  '
         f'{time.strftime("%Y-%m-%d %H:%M", time.gmtime())} UTC', flush=True)
-  parts = {'plan': bench_plan, 'update': bench_update, 'env': bench_env, 'loop': bench_loop,
+  parts = {'plan': bench_plan, 'update': bench_update, 'env': bench_env, 'physics': bench_physics,
+           'loop': bench_loop,
            'train': bench_train}
   for part in _PARTS.value:
     if part not in parts:

@@ -190,3 +190,30 @@ def test_mjx_pixels_shape_and_stack():
   next_obs = np.asarray(next_state.obs)
   np.testing.assert_array_equal(next_obs[..., :6], obs[..., 3:])  # Oldest frame dropped.
   assert not np.array_equal(next_obs[..., 6:], obs[..., 6:])  # 8 env steps at full force: moved.
+
+
+def test_while_loop_line_search_equals_mjx_scan_and_does_not_leak():
+  """Our line search loop (envs/base.py) gives bitwise the physics of MJX's scan version: cheetah-run,
+  whose ground contacts keep the constraint solver busy, 30 sub-steps of random actions on a vmapped
+  batch of 3, 10 on one env; MJX's own function is back in place afterwards."""
+  from mujoco.mjx._src import solver as mjx_solver
+  from ccem_jax.envs import base
+  original = mjx_solver._while_loop_scan  # pylint: disable=protected-access
+  env = make_env('cheetah-run', backend='mjx', obs='state')
+  m, n = env.mjx_model, env.mjx_task.n_sub_steps
+  ours = jax.jit(jax.vmap(lambda d, c: base.physics_step(m, d.replace(ctrl=c), n)))
+  mjx_own = jax.jit(jax.vmap(lambda d, c: base.physics_step.__wrapped__(m, d.replace(ctrl=c), n)))
+  d_ours = d_mjx = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 3)).data
+  ctrls = jax.random.uniform(jax.random.PRNGKey(1), (30, 3, env.action_dim), minval=-1, maxval=1)
+  for ctrl in ctrls:
+    d_ours, d_mjx = ours(d_ours, ctrl), mjx_own(d_mjx, ctrl)
+  assert np.any(np.asarray(d_mjx._impl.contact.dist) < 0.01)  # the solver had contacts to handle
+  np.testing.assert_array_equal(np.asarray(d_ours.qpos), np.asarray(d_mjx.qpos))
+  np.testing.assert_array_equal(np.asarray(d_ours.qvel), np.asarray(d_mjx.qvel))
+  ours_1 = jax.jit(lambda d, c: base.physics_step(m, d.replace(ctrl=c), n))
+  mjx_own_1 = jax.jit(lambda d, c: base.physics_step.__wrapped__(m, d.replace(ctrl=c), n))
+  d_ours_1 = d_mjx_1 = jax.tree.map(lambda x: x[0], d_ours)
+  for ctrl in ctrls[:10, 0]:
+    d_ours_1, d_mjx_1 = ours_1(d_ours_1, ctrl), mjx_own_1(d_mjx_1, ctrl)
+  np.testing.assert_array_equal(np.asarray(d_ours_1.qvel), np.asarray(d_mjx_1.qvel))
+  assert mjx_solver._while_loop_scan is original  # pylint: disable=protected-access

@@ -17,6 +17,8 @@ chunks) raises on it, and `check_action` raises on a bad action before it reache
 from __future__ import annotations
 
 import abc
+import contextlib
+import functools
 from typing import Any
 
 import chex
@@ -25,6 +27,7 @@ import jax
 import jax.numpy as jnp
 import mujoco
 from mujoco import mjx
+from mujoco.mjx._src import solver as _mjx_solver
 import numpy as np
 
 FRAME_STACK = 3  # RGB frames stacked into one pixel observation, oldest first.
@@ -78,6 +81,49 @@ def action_to_ctrl(action, ctrl_range):
 
 
 # ------------------------------------------------------------------ physics (dm_control's step)
+def _while_loop_line_search(cond_fun, body_fun, init_val, max_iter):
+  """MJX's `solver._while_loop_scan` as a `lax.while_loop`: the same body applications, fewer passes.
+
+  MJX runs the Newton line search as a scan of `ls_iterations` (50) steps, each a `lax.cond` that turns
+  into a no-op once the search has converged. That keeps it reverse-differentiable, which we never
+  need, and costs all 50 steps every time: on a GPU each is a conditional (a device-to-host round trip
+  at batch 1), and under vmap each cond becomes a select that evaluates the body in every step. A while
+  loop applies `body_fun` while `cond_fun` holds, at most `max_iter` times, exactly as the scan does,
+  and stops there (under vmap: once every batch element has stopped).
+  """
+  def cond(carry):
+    val, i = carry
+    return (i < max_iter) & cond_fun(val)
+
+  def body(carry):
+    val, i = carry
+    return body_fun(val), i + 1
+
+  return jax.lax.while_loop(cond, body, (init_val, jnp.int32(0)))[0]
+
+
+@contextlib.contextmanager
+def _line_search_as_while_loop():
+  """While tracing inside it, MJX's line search is `_while_loop_line_search` (no global change)."""
+  original = getattr(_mjx_solver, '_while_loop_scan', None)
+  if original is None:
+    raise RuntimeError('mujoco.mjx._src.solver._while_loop_scan is gone: this mujoco-mjx version is '
+                       'not supported by ccem_jax.envs.base (written against mujoco-mjx 3.17.0)')
+  _mjx_solver._while_loop_scan = _while_loop_line_search
+  try:
+    yield
+  finally:
+    _mjx_solver._while_loop_scan = original
+
+
+def _with_while_line_search(fn):
+  @functools.wraps(fn)
+  def wrapped(*args, **kwargs):
+    with _line_search_as_while_loop():
+      return fn(*args, **kwargs)
+  return wrapped
+
+
 def _step1(m: mjx.Model, d: mjx.Data) -> mjx.Data:
   """mj_step1: position- and velocity-dependent quantities and sensors."""
   d = mjx.fwd_position(m, d)
@@ -99,6 +145,7 @@ def _step2(m: mjx.Model, d: mjx.Data) -> mjx.Data:
   return mjx.euler(m, d)
 
 
+@_with_while_line_search
 def physics_step(m: mjx.Model, d: mjx.Data, n_sub_steps: int) -> mjx.Data:
   """dm_control's `physics.step(n_sub_steps)` on forwarded data; returns forwarded data."""
   if int(m.opt.integrator) == int(mujoco.mjtIntegrator.mjINT_RK4):
@@ -117,6 +164,7 @@ def penetrating(m: mjx.Model, d: mjx.Data) -> jax.Array:
   return jnp.any(dist < 0) if dist.size else jnp.bool_(False)
 
 
+@_with_while_line_search
 def forward(m: mjx.Model, d: mjx.Data) -> mjx.Data:
   """dm_control's `after_reset` (mj_forward; ctrl is 0 so actuation is off as there)."""
   return mjx.forward(m, d)
