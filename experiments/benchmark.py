@@ -236,9 +236,8 @@ def bench_physics():
 def bench_loop():
   """Time per agent step of the pieces of a training chunk, each a compiled lax.scan over --loop_steps
   agent steps of all seeds (MJX, full horizon past the seed phase): env step alone (random actions);
-  plan + env step;
-  plus replay insert; plus one update per seed (the whole training step). Differences between rows are
-  the cost of each piece inside the loop, where the real chunk runs it."""
+  plan + env step; plus replay insert; plus one update per seed (the whole training step). Differences
+  between rows are the cost of each piece inside the loop, where the real chunk runs it."""
   import jax
   import jax.numpy as jnp
   from ccem_jax import train
