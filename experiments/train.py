@@ -33,6 +33,10 @@ _RESUME = flags.DEFINE_bool('resume', False, 'Continue the run in --workdir from
 _PRESET = flags.DEFINE_string('preset', None, f'Named settings: {", ".join(("smoke",))}.')
 _VIDEO = flags.DEFINE_bool('video', False, 'Record one evaluation episode as <workdir>/video_<step>.gif.')
 _OVERRIDE = flags.DEFINE_multi_string('set', [], 'Any other Config field, as name=value.')
+_CACHE_DIR = flags.DEFINE_string(
+    'compilation_cache_dir', os.path.join('~', '.cache', 'ccem_jax', 'jit'),
+    'Persistent XLA compilation cache, so a resumed or repeated run skips most compiling; "" turns it '
+    'off; the JAX_COMPILATION_CACHE_DIR environment variable, when set, wins.')
 _TIME_LIMIT = flags.DEFINE_float('time_limit_s', None, 'Start no evaluation period that would end after '
                                  'this many seconds; stop at the last checkpoint (continue with --resume).')
 
@@ -75,6 +79,18 @@ def check_workdir(workdir, resume: bool) -> None:
     raise ValueError(f'invalid workdir={workdir!r}: it holds a run; allowed --resume or a new folder')
 
 
+def use_compilation_cache(path: str) -> None:
+  """Points JAX's persistent compilation cache at `path` (created on first write) unless it is off."""
+  if os.environ.get('JAX_COMPILATION_CACHE_DIR') or not path:
+    return
+  path = os.path.expanduser(path)
+  if os.path.exists(path) and not os.path.isdir(path):
+    raise ValueError(f'invalid compilation_cache_dir={path!r}: it is a file; allowed a folder, a new '
+                     'path or "" (off)')
+  import jax
+  jax.config.update('jax_compilation_cache_dir', path)
+
+
 def main(argv):
   if not flags.FLAGS['verbosity'].present:  # orbax logs every checkpoint step at INFO
     logging.set_verbosity(logging.WARNING)
@@ -85,6 +101,7 @@ def main(argv):
     check_workdir(_WORKDIR.value, _RESUME.value)
     if _TIME_LIMIT.value is not None and not _TIME_LIMIT.value >= 0:
       raise ValueError(f'invalid time_limit_s={_TIME_LIMIT.value!r}: allowed a number of seconds >= 0')
+    use_compilation_cache(_CACHE_DIR.value)
   except ValueError as e:
     sys.exit(f'error: {e}')
   from ccem_jax import train  # heavy imports only once the flags are known to be good

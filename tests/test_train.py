@@ -191,6 +191,17 @@ def test_bad_flags_exit_with_one_line_and_write_nothing(tmp_path, args, message)
   assert not workdir.exists()
 
 
+def test_compilation_cache_dir_that_is_a_file_is_rejected(tmp_path):
+  path = tmp_path / 'file'
+  path.write_text('x')
+  env = {k: v for k, v in os.environ.items() if k != 'JAX_COMPILATION_CACHE_DIR'}
+  result = subprocess.run(CLI + [f'--compilation_cache_dir={path}', f'--workdir={tmp_path / "run"}'],
+                          capture_output=True, text=True, cwd=ROOT, env=dict(env, JAX_PLATFORMS='cpu'))
+  assert result.returncode != 0
+  assert result.stderr.strip().splitlines()[-1].startswith("error: invalid compilation_cache_dir=")
+  assert path.read_text() == 'x' and not (tmp_path / 'run').exists()
+
+
 def test_workdir_that_is_a_file_is_rejected(tmp_path):
   path = tmp_path / 'file'
   path.write_text('x')
