@@ -217,3 +217,12 @@ def test_while_loop_line_search_equals_mjx_scan_and_does_not_leak():
     d_ours_1, d_mjx_1 = ours_1(d_ours_1, ctrl), mjx_own_1(d_mjx_1, ctrl)
   np.testing.assert_array_equal(np.asarray(d_ours_1.qvel), np.asarray(d_mjx_1.qvel))
   assert mjx_solver._while_loop_scan is original  # pylint: disable=protected-access
+
+
+def test_changed_mjx_line_search_loop_raises_a_clear_error(monkeypatch):
+  from mujoco.mjx._src import solver as mjx_solver
+  from ccem_jax.envs import base
+  env = make_env('cartpole-swingup', backend='mjx', obs='state')
+  monkeypatch.setattr(mjx_solver, '_while_loop_scan', lambda cond, body, init: init)
+  with pytest.raises(RuntimeError, match='_while_loop_scan is gone or has changed'):
+    base.physics_step(env.mjx_model, env.reset(jax.random.PRNGKey(0)).data, 1)

@@ -19,6 +19,7 @@ from __future__ import annotations
 import abc
 import contextlib
 import functools
+import inspect
 from typing import Any
 
 import chex
@@ -102,13 +103,17 @@ def _while_loop_line_search(cond_fun, body_fun, init_val, max_iter):
   return jax.lax.while_loop(cond, body, (init_val, jnp.int32(0)))[0]
 
 
+_LINE_SEARCH_LOOP_ARGS = ['cond_fun', 'body_fun', 'init_val', 'max_iter']
+
+
 @contextlib.contextmanager
 def _line_search_as_while_loop():
   """While tracing inside it, MJX's line search is `_while_loop_line_search` (no global change)."""
   original = getattr(_mjx_solver, '_while_loop_scan', None)
-  if original is None:
-    raise RuntimeError('mujoco.mjx._src.solver._while_loop_scan is gone: this mujoco-mjx version is '
-                       'not supported by ccem_jax.envs.base (written against mujoco-mjx 3.17.0)')
+  if original is None or list(inspect.signature(original).parameters) != _LINE_SEARCH_LOOP_ARGS:
+    raise RuntimeError('mujoco.mjx._src.solver._while_loop_scan is gone or has changed: this '
+                       'mujoco-mjx version is not supported by ccem_jax.envs.base (written against '
+                       'mujoco-mjx 3.17.0)')
   _mjx_solver._while_loop_scan = _while_loop_line_search
   try:
     yield
