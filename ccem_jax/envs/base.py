@@ -108,7 +108,7 @@ _LINE_SEARCH_LOOP_ARGS = ['cond_fun', 'body_fun', 'init_val', 'max_iter']
 
 @contextlib.contextmanager
 def _line_search_as_while_loop():
-  """While tracing inside it, MJX's line search is `_while_loop_line_search` (no global change)."""
+  """While tracing inside it, MJX's line search is `_while_loop_line_search`; restored on exit (nests)."""
   original = getattr(_mjx_solver, '_while_loop_scan', None)
   if original is None or list(inspect.signature(original).parameters) != _LINE_SEARCH_LOOP_ARGS:
     raise RuntimeError('mujoco.mjx._src.solver._while_loop_scan is gone or has changed: this '
@@ -122,6 +122,7 @@ def _line_search_as_while_loop():
 
 
 def _with_while_line_search(fn):
+  """`fn` traced under `_line_search_as_while_loop`; `fn.__wrapped__` keeps MJX's own line search."""
   @functools.wraps(fn)
   def wrapped(*args, **kwargs):
     with _line_search_as_while_loop():
