@@ -10,7 +10,6 @@ Each timing is the median of --repeats calls after a compile-and-warm-up call, w
 """
 import json
 import os
-import statistics
 import sys
 import tempfile
 import time
@@ -43,6 +42,7 @@ _PROFILE = flags.DEFINE_bool('profile', False, 'After each timing, trace one mor
 _SET = flags.DEFINE_multi_string('set', [], 'Config overrides name=value (e.g. compute_dtype=bfloat16).')
 
 ROWS = []
+_PENDING_PROFILE = []  # --profile lines, printed after the next row so each profile sits under its timing
 
 
 def _row(part, what, batch, seconds, unit_count, unit, note=''):
@@ -63,21 +63,12 @@ def _row(part, what, batch, seconds, unit_count, unit, note=''):
 def _time(jitted, *args, repeats=None):
   """Median seconds per call of `jitted` (compiled once here, then warmed up); with --profile, the
   device time per HLO op of one more call is printed after the timing row."""
-  import jax
+  from profile_ops import median_seconds, profile
   compiled = jitted.lower(*args).compile()
-  jax.block_until_ready(compiled(*args))
-  times = []
-  for _ in range(repeats or _REPEATS.value):
-    t0 = time.perf_counter()
-    jax.block_until_ready(compiled(*args))
-    times.append(time.perf_counter() - t0)
+  seconds = median_seconds(compiled, *args, repeats=repeats or _REPEATS.value)
   if _PROFILE.value:
-    from profile_ops import profile
     _PENDING_PROFILE.extend(profile(compiled, *args))
-  return statistics.median(times)
-
-
-_PENDING_PROFILE = []  # printed after the next row, so each profile sits under its timing
+  return seconds
 
 
 def _config(**kw):

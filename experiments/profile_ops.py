@@ -1,4 +1,4 @@
-"""Where a compiled JAX call spends its device time: one traced call, kernels summed per HLO op.
+"""How long a compiled JAX call takes (`median_seconds`) and where it spends its device time (`profile`).
 
 `profile(compiled, *args)` runs `compiled` once under `jax.profiler.trace`, reads the trace back with
 `jax.profiler.ProfileData`, and attributes every device event that names its HLO op (`hlo_op` stat) to
@@ -9,6 +9,7 @@ cuDNN / cuBLAS custom-call target) and the JAX operation it came from (`op_name`
 import collections
 import glob
 import re
+import statistics
 import tempfile
 import time
 
@@ -18,6 +19,18 @@ _TARGET = re.compile(r'custom_call_target="([^"]+)"')
 _OP_NAME = re.compile(r'op_name="([^"]+)"')
 _KIND = re.compile(r'kind=(k\w+)')
 _CONTROL_FLOW = ('while', 'conditional', 'call')
+
+
+def median_seconds(compiled, *args, repeats: int) -> float:
+  """Median wall seconds of `repeats` calls of `compiled` after one warm-up call, each call blocked on."""
+  import jax
+  jax.block_until_ready(compiled(*args))
+  times = []
+  for _ in range(repeats):
+    t0 = time.perf_counter()
+    jax.block_until_ready(compiled(*args))
+    times.append(time.perf_counter() - t0)
+  return statistics.median(times)
 
 
 def hlo_labels(hlo_text: str) -> dict:

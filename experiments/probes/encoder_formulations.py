@@ -7,14 +7,17 @@ float32 or bfloat16 convs, and the first conv (7x7 stride 2 on 84x84x9) either d
 stride-1 conv with 4x the input channels). Random weights; median of 10 calls. Numbers in BUILD_NOTES.md
 ("GPU, session 3"); nothing here is used by the library.
 """
-import statistics
-import time
+import os
+import sys
 
 from absl import app
 from absl import flags
 import jax
 import jax.numpy as jnp
 from jax import lax
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from profile_ops import median_seconds  # pylint: disable=wrong-import-position
 
 _IMAGES = flags.DEFINE_integer('images', 1536, 'Images per call ((H+1) x B of one update: 6 x 256).')
 _DN = ('NHWC', 'HWIO', 'NHWC')
@@ -58,15 +61,9 @@ def main(argv):
       for what in ('forward', 'forward+backward'):
         loss = lambda p, o, d=dtype, f=s2d: jnp.sum(encoder(p, o, d, f) ** 2)
         fn = jax.jit(loss if what == 'forward' else jax.grad(loss))
-        compiled = fn.lower(params, obs).compile()
-        jax.block_until_ready(compiled(params, obs))
-        times = []
-        for _ in range(10):
-          t0 = time.perf_counter()
-          jax.block_until_ready(compiled(params, obs))
-          times.append(time.perf_counter() - t0)
+        seconds = median_seconds(fn.lower(params, obs).compile(), params, obs, repeats=10)
         print(f'{jnp.dtype(dtype).name:8s} {"space-to-depth" if s2d else "direct":14s} {what:16s} '
-              f'{_IMAGES.value} images {1e3 * statistics.median(times):8.3f} ms', flush=True)
+              f'{_IMAGES.value} images {1e3 * seconds:8.3f} ms', flush=True)
 
 
 if __name__ == '__main__':

@@ -8,9 +8,7 @@ row: median ms per plan step of 5 calls, then the device profile of one more cal
 profile_ops.py). Nothing here is used by the library.
 """
 import os
-import statistics
 import sys
-import time
 
 import ccem_jax  # pylint: disable=unused-import  (first: sets the XLA:CPU flag before JAX starts)
 from absl import app
@@ -18,7 +16,7 @@ import jax
 import jax.numpy as jnp
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-from profile_ops import profile  # pylint: disable=wrong-import-position
+from profile_ops import median_seconds, profile  # pylint: disable=wrong-import-position
 
 from ccem_jax import networks, planner as planner_lib  # pylint: disable=wrong-import-position
 from ccem_jax.config import Config  # pylint: disable=wrong-import-position
@@ -54,13 +52,8 @@ def main(argv):
     for name, fn, p, steps in cases:
       args = (p, pstate, obs, keys, step)
       compiled = jax.jit(fn).lower(*args).compile()
-      jax.block_until_ready(compiled(*args))
-      times = []
-      for _ in range(5):
-        t0 = time.perf_counter()
-        jax.block_until_ready(compiled(*args))
-        times.append(time.perf_counter() - t0)
-      print(f'{seeds} seed(s), {name}: {1e3 * statistics.median(times) / steps:.2f} ms per plan step')
+      seconds = median_seconds(compiled, *args, repeats=5)
+      print(f'{seeds} seed(s), {name}: {1e3 * seconds / steps:.2f} ms per plan step')
       print('\n'.join(profile(compiled, *args, top=6)), flush=True)
 
 

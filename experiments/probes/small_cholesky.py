@@ -8,13 +8,16 @@ MJX step's device time (BUILD_NOTES.md "GPU, session 3"): each is a separate lib
 factorisation of an n x n matrix is n(n+1)/2 scalar updates that XLA fuses into a few kernels. This probe
 measures both and their largest difference; nothing here is used by the library.
 """
-import statistics
-import time
+import os
+import sys
 
 from absl import app
 from absl import flags
 import jax
 import jax.numpy as jnp
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from profile_ops import median_seconds  # pylint: disable=wrong-import-position
 
 _SIZES = flags.DEFINE_list('sizes', ['2', '6', '9'], 'Matrix sizes (cartpole nv=2, cheetah 9, walker 9).')
 _BATCHES = flags.DEFINE_list('batches', ['1', '1024'], 'Batch sizes.')
@@ -52,19 +55,11 @@ def main(argv):
       a = jax.random.normal(key_a, (batch, n, n))
       m = a @ jnp.swapaxes(a, -1, -2) + n * jnp.eye(n)
       b = jax.random.normal(key_b, (batch, n))
-      results = {}
       for name, solve in (('library', library_solve), ('written out', written_out_solve)):
         def loop(m, b, solve=solve):
           return jax.lax.scan(lambda x, _: (solve(m, x), None), b, None, length=_STEPS)[0]
-        compiled = jax.jit(loop).lower(m, b).compile()
-        results[name] = jax.block_until_ready(compiled(m, b))
-        times = []
-        for _ in range(_REPEATS):
-          t0 = time.perf_counter()
-          jax.block_until_ready(compiled(m, b))
-          times.append(time.perf_counter() - t0)
-        print(f'n={n} batch={batch:5d} {name:12s} {1e3 * statistics.median(times) / _STEPS:8.4f} ms',
-              flush=True)
+        seconds = median_seconds(jax.jit(loop).lower(m, b).compile(), m, b, repeats=_REPEATS)
+        print(f'n={n} batch={batch:5d} {name:12s} {1e3 * seconds / _STEPS:8.4f} ms', flush=True)
       diff = jnp.max(jnp.abs(library_solve(m, b) - written_out_solve(m, b)))
       print(f'n={n} batch={batch:5d} max |library - written out| after one solve: {float(diff):.2e}')
 
