@@ -434,14 +434,26 @@ def checkpointed(states: RunState) -> dict:
   return dict(agent=states.agent, planner=states.planner, replay=states.replay, key=states.key)
 
 
+def chunk_updates(config: Config, chunk: int) -> int:
+  """Updates per seed in evaluation period `chunk` (the schedule of `make_train`'s chunk, on the host)."""
+  per_episode = config.agent_steps_per_episode
+  episodes = config.eval_every // config.episode_length
+  ep_start = (chunk * episodes + np.arange(episodes)) * per_episode
+  learning = ep_start >= config.seed_steps
+  first = learning & (ep_start - per_episode < config.seed_steps)
+  return int(learning.sum() * per_episode + first.sum() * config.seed_steps)
+
+
 def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, video: bool = False,
                        log_stream=None, time_limit_s: float | None = None) -> list[dict]:
   """Runs training with evaluation, logging and checkpoints. The only impure function of training.
 
   With `video`, the last evaluation also writes `<workdir>/video_<env_step>.gif` (seed 0, one episode).
   With `time_limit_s`, no chunk is started that would end (at the pace of the previous chunk, checkpoint
-  included) after that many seconds from the call: the run stops at its last checkpoint, to be continued
-  with `resume=True` (for machines that limit the length of one command).
+  included) after that many seconds from the call, nor one with more updates than the previous chunk
+  (its pace is unknown: the seed phase's chunks run none, the chunk that ends it `seed_steps` at once);
+  such a chunk waits for the next call, where it runs first. The run stops at its last checkpoint, to be
+  continued with `resume=True` (for machines that limit the length of one command).
   Returns the evaluation rows written. Raises DivergenceError on a non-finite loss (no checkpoint of the
   diverged chunk is written) and checkpoint.CheckpointError for an unusable checkpoint on resume.
   """
@@ -474,7 +486,9 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
   stopped_early = False
   for c in range(chunks_done, num_chunks):
     t0 = time.time()
-    if time_limit_s is not None and c > chunks_done and t0 - wall_start + last_chunk_s > time_limit_s:
+    if time_limit_s is not None and c > chunks_done and (
+        t0 - wall_start + last_chunk_s > time_limit_s
+        or chunk_updates(config, c) > chunk_updates(config, c - 1)):
       logger.message(f'time limit: stopped after env step {c * config.eval_every} of {config.env_steps}; '
                      f'continue with --resume')
       stopped_early = True

@@ -107,6 +107,25 @@ def test_time_limit_stops_at_a_checkpoint_and_resume_finishes_the_same_run(tmp_p
   assert walls[1] > walls[0] > 0
 
 
+def test_chunk_updates_follows_the_seed_phase_schedule():
+  # Cartpole: 125 agent steps per episode, 10 episodes (1250 agent steps) per period, seed phase 5000 agent
+  # steps = periods 0-3; period 4 runs the 5000 updates at once plus one per agent step.
+  config = Config(task='cartpole-swingup')
+  assert [train.chunk_updates(config, c) for c in range(6)] == [0, 0, 0, 0, 6250, 1250]
+  # TINY: 20 agent steps per episode, 2 per period, seed phase 20: learning starts with episode 1.
+  assert [train.chunk_updates(Config(**TINY), c) for c in range(2)] == [40, 40]
+
+
+def test_time_limit_defers_a_period_with_more_updates_to_the_next_call(tmp_path):
+  # seed_steps=40: period 0 is all seed phase (no updates), period 1 starts learning (80 updates), so its
+  # pace is unknown and it waits for the next call however much time is left.
+  config = Config(**{**STATE, 'seed_steps': 40})
+  rows = train.train_and_evaluate(config, str(tmp_path), time_limit_s=1e6)
+  assert [r['env_step'] for r in rows] == [320]
+  rows = train.train_and_evaluate(config, str(tmp_path), resume=True, time_limit_s=1e6)
+  assert [r['env_step'] for r in rows] == [640]
+
+
 def test_unfinished_checkpoint_write_leaves_previous_usable(tmp_path, runs):
   workdir = tmp_path / 'run'
   shutil.copytree(runs['seed0'], workdir)
