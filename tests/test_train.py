@@ -85,6 +85,7 @@ def test_kill_after_first_checkpoint_and_resume_gives_same_eval_rows(tmp_path, r
   while not (killed / 'checkpoints' / '1').is_dir() and proc.poll() is None:
     assert time.time() < deadline, 'no checkpoint within 300 s'
     time.sleep(0.05)
+  assert (killed / 'checkpoints' / '1').is_dir(), f'the CLI exited (rc {proc.poll()}) before a checkpoint'
   proc.kill()
   proc.wait()
   assert Checkpointer(str(killed)).latest_step() in (1, 2)
