@@ -34,6 +34,7 @@ TASKS: dict[str, TaskSpec] = {
 PLANNERS = ('ccem', 'tdmpc', 'values', 'rewards')
 OBS_TYPES = ('pixels', 'state')
 BACKENDS = ('mjx', 'dmc')
+PHYSICS = ('mjx', 'host')
 INTRINSIC_NORMS = ('squared', 'l2')
 DECAY_CLOCKS = ('env_step', 'update_step')
 INVERSE_REDUCTIONS = ('sum', 'mean')
@@ -62,6 +63,9 @@ class Config:
   task: str = 'cartpole-swingup'  # One of TASKS.
   obs: str = 'pixels'  # 'pixels' (3 stacked 84x84 RGB frames) or 'state'.
   backend: str = 'mjx'  # 'mjx' (batched, on device) or 'dmc' (dm_control on host).
+  # MJX backend's physics: 'mjx' (MJX on the device) or 'host' (MuJoCo's C step called back from the
+  # compiled loop, bit for bit MuJoCo's; rendering stays on the device; for small batches, envs/host.py).
+  physics: str = 'mjx'
   episode_length: int = 1000  # Environment steps per episode.
   img_size: int = 84  # Height and width of rendered frames.
   frame_stack: int = 3  # Frames stacked into one pixel observation.
@@ -195,6 +199,7 @@ class Config:
     _require(self.task in TASKS, 'task', self.task, ', '.join(TASKS))
     _require(self.obs in OBS_TYPES, 'obs', self.obs, ', '.join(OBS_TYPES))
     _require(self.backend in BACKENDS, 'backend', self.backend, ', '.join(BACKENDS))
+    _require(self.physics in PHYSICS, 'physics', self.physics, ', '.join(PHYSICS))
     _require(self.planner in PLANNERS, 'planner', self.planner, ', '.join(PLANNERS))
     _require(self.intrinsic_norm in INTRINSIC_NORMS, 'intrinsic_norm', self.intrinsic_norm,
              ', '.join(INTRINSIC_NORMS))

@@ -98,7 +98,7 @@ def make_train(config: Config) -> Trainer:
   """Builds the environment, networks, agent, planners and replay for `config`."""
   env = envs_lib.make_env(config.task, backend=config.backend, obs=config.obs, seed=config.seed,
                           action_repeat=config.repeat, episode_length=config.episode_length,
-                          img_size=config.img_size)
+                          img_size=config.img_size, physics=config.physics)
   nets = networks_lib.make_networks(config, env.obs_shape, env.action_dim)
   agent = agent_lib.make_agent(config, nets)
   planner = planner_lib.make_planner(config, nets, train=True)

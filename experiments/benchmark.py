@@ -34,6 +34,8 @@ _LOOP_PIECES = flags.DEFINE_list('loop_pieces', ['env', 'plan', 'insert', 'updat
                                  'Rows of the loop part: env; + plan; + insert; + update.')
 _TRAIN_BACKENDS = flags.DEFINE_list('train_backends', ['mjx'], 'mjx and/or dmc for the train part.')
 _OBS = flags.DEFINE_string('obs', 'pixels', 'pixels or state.')
+_PHYSICS = flags.DEFINE_list('physics', ['mjx'], "Physics of the env part: mjx and/or host (MuJoCo's C "
+                             'step called back, envs/host.py); the physics part always times all three.')
 _DMC = flags.DEFINE_bool('dmc', True, "Also measure dm_control's frames/s in the env part.")
 _REPEATS = flags.DEFINE_integer('repeats', 10, 'Timed calls per measurement.')
 _JSON_OUT = flags.DEFINE_string('json_out', None, 'Write the rows as JSON here too.')
@@ -178,16 +180,17 @@ def bench_env():
   import jax.numpy as jnp
   from ccem_jax import envs
   for task in _TASKS.value:
-    env = envs.make_env(task, backend='mjx', obs=_OBS.value)
-    for batch in map(int, _ENV_BATCHES.value):
-      keys = jax.random.split(jax.random.PRNGKey(0), batch)
-      states = jax.jit(jax.vmap(env.reset))(keys)
-      actions = jax.random.uniform(jax.random.PRNGKey(1), (batch, env.action_dim), minval=-1, maxval=1)
-      step = jax.jit(jax.vmap(env.step))
-      seconds = _time(jax.jit(lambda s: step(s, actions).obs), states)
-      frames = batch if _OBS.value == 'pixels' else 0
-      _row('env', f'mjx {task} {_OBS.value} (x{env.action_repeat} physics repeat)', batch, seconds,
-           batch, 'agent-steps', f'{frames / seconds:,.0f} frames/s' if frames else '')
+    for physics in _PHYSICS.value:
+      env = envs.make_env(task, backend='mjx', obs=_OBS.value, physics=physics)
+      for batch in map(int, _ENV_BATCHES.value):
+        keys = jax.random.split(jax.random.PRNGKey(0), batch)
+        states = jax.jit(jax.vmap(env.reset))(keys)
+        actions = jax.random.uniform(jax.random.PRNGKey(1), (batch, env.action_dim), minval=-1, maxval=1)
+        step = jax.jit(jax.vmap(env.step))
+        seconds = _time(jax.jit(lambda s, step=step: step(s, actions).obs), states)
+        frames = batch if _OBS.value == 'pixels' else 0
+        _row('env', f'mjx {task} {_OBS.value} physics={physics} (x{env.action_repeat} repeat)', batch,
+             seconds, batch, 'agent-steps', f'{frames / seconds:,.0f} frames/s' if frames else '')
     if _DMC.value and _OBS.value == 'pixels':
       env = envs.make_env(task, backend='dmc', obs='pixels')
       state = env.reset(jax.random.PRNGKey(0))
@@ -201,15 +204,20 @@ def bench_env():
            f'{1 / seconds:,.0f} frames/s')
 
 
+_PHYSICS_STEPS = 10  # control steps per timed call of the physics part
+
+
 def bench_physics():
-  """One physics sub-step (mj_step2 + mj_step1, no rendering) from states reached by random actions,
-  with our while-loop line search (envs/base.py) and with MJX's own scan of `ls_iterations` conds."""
+  """One physics control step (n_sub_steps, no rendering; a median call of 10 steps in a scan, / 10)
+  from states reached by random actions: with our while-loop line search (envs/base.py), with MJX's own
+  scan of `ls_iterations` conds, and with MuJoCo's C step called back (physics='host', envs/host.py)."""
   import jax
   import numpy as np
   from ccem_jax import envs
   from ccem_jax.envs import base
   for task in _TASKS.value:
     env = envs.make_env(task, backend='mjx', obs='state')
+    host_env = envs.make_env(task, backend='mjx', obs='state', physics='host')
     m, n = env.mjx_model, env.mjx_task.n_sub_steps
     for batch in map(int, _ENV_BATCHES.value):
       states = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), batch))
@@ -217,11 +225,22 @@ def bench_physics():
       states = jax.jit(jax.vmap(env.step))(states, actions)  # moving, with contacts where the task has them
       ctrl = jax.vmap(base.action_to_ctrl, in_axes=(0, None))(
           actions, np.asarray(env.mj_model.actuator_ctrlrange, np.float32))
+      def in_scan(step):  # _PHYSICS_STEPS steps in one call: no per-call dispatch of mjx.Data's leaves
+        return jax.jit(lambda x, c: jax.lax.scan(lambda x, _: (step(x, c), None), x, None,
+                                                 length=_PHYSICS_STEPS)[0])
+
       for name, physics_step in (('while-loop line search (ours)', base.physics_step),
                                  ("MJX's scan line search", base.physics_step.__wrapped__)):
-        step = jax.jit(jax.vmap(lambda d, c, f=physics_step: f(m, d.replace(ctrl=c), n)))
-        seconds = _time(step, states.data, ctrl)
+        step = in_scan(jax.vmap(lambda d, c, f=physics_step: f(m, d.replace(ctrl=c), n)))
+        seconds = _time(step, states.data, ctrl) / _PHYSICS_STEPS
         _row('physics', f'mjx {task} x{n} sub-steps, {name}', batch, seconds, batch, 'env-steps')
+      host_physics = host_env._host  # pylint: disable=protected-access
+      bits = jax.jit(jax.vmap(host_physics.jax_initial_state))(states.data)
+      one = jax.vmap(lambda b, d, c: host_physics.jax_step(b, d.replace(ctrl=c))[0], in_axes=(0, 0, 0))
+      step = in_scan(lambda b, c: one(b, states.data, c))
+      seconds = _time(step, bits, ctrl) / _PHYSICS_STEPS
+      _row('physics', f'mjx {task} x{n} sub-steps, MuJoCo C called back (physics=host)', batch, seconds,
+           batch, 'env-steps')
 
 
 def bench_loop():

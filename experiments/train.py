@@ -19,6 +19,8 @@ from ccem_jax import config as config_lib
 
 _TASK = flags.DEFINE_string('task', 'cartpole-swingup', f'One of: {", ".join(config_lib.TASKS)}.')
 _BACKEND = flags.DEFINE_string('backend', 'mjx', 'mjx (batched on device) or dmc (dm_control).')
+_PHYSICS = flags.DEFINE_string('physics', 'mjx', "mjx backend's physics: mjx (MJX on the device) or host "
+                               "(MuJoCo's C step called back from the compiled loop; small batches).")
 _OBS = flags.DEFINE_string('obs', 'pixels', 'pixels or state.')
 _PLANNER = flags.DEFINE_string('planner', 'ccem', f'One of: {", ".join(config_lib.PLANNERS)}.')
 _CONTRASTIVE = flags.DEFINE_bool('contrastive', True, 'Add the temporal InfoNCE loss (Eq. 11).')
@@ -57,8 +59,8 @@ def build_config() -> config_lib.Config:
     if _PRESET.value not in PRESETS:
       raise ValueError(f'invalid preset={_PRESET.value!r}: allowed {", ".join(PRESETS)}')
     kwargs.update(PRESETS[_PRESET.value])
-  kwargs.update(task=_TASK.value, backend=_BACKEND.value, obs=_OBS.value, planner=_PLANNER.value,
-                contrastive=_CONTRASTIVE.value, intrinsic=_INTRINSIC.value,
+  kwargs.update(task=_TASK.value, backend=_BACKEND.value, physics=_PHYSICS.value, obs=_OBS.value,
+                planner=_PLANNER.value, contrastive=_CONTRASTIVE.value, intrinsic=_INTRINSIC.value,
                 num_seeds=_NUM_SEEDS.value, seed=_SEED.value)
   for flag, name in ((_ENV_STEPS, 'env_steps'), (_EVAL_EVERY, 'eval_every'),
                      (_EVAL_EPISODES, 'eval_episodes')):

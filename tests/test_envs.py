@@ -7,6 +7,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 from dm_control.utils import rewards as dm_rewards
@@ -226,3 +227,79 @@ def test_changed_mjx_line_search_loop_raises_a_clear_error(monkeypatch):
   monkeypatch.setattr(mjx_solver, '_while_loop_scan', lambda cond, body, init: init)
   with pytest.raises(RuntimeError, match='_while_loop_scan is gone or has changed'):
     base.physics_step(env.mjx_model, env.reset(jax.random.PRNGKey(0)).data, 1)
+
+
+# ------------------------------------------------------------------ physics='host' (envs/host.py)
+@pytest.mark.parametrize('task', TASKS)
+def test_host_physics_follows_dm_control_bit_for_bit(task):
+  """From the same float64 state and actions, env.step with physics='host' (jitted, vmapped) gives
+  dm_control's physics state exactly: MuJoCo's integration state, compared bitwise."""
+  from dm_control import suite
+  from ccem_jax.envs import host as host_lib
+  spec = config.TASKS[task]
+  dmc = suite.load(spec.domain, spec.task, task_kwargs={'random': 0})
+  dmc.reset()  # applies the model edits of the task's initialize_episode (e.g. finger's hinge damping)
+  physics = dmc.physics
+  env = make_env(task, 'mjx', 'state', physics='host', episode_length=8 * spec.action_repeat)
+  size = mujoco.mj_stateSize(env.mj_model, host_lib.SPEC)
+  if size != mujoco.mj_stateSize(physics.model.ptr, host_lib.SPEC):
+    pytest.skip(f'{task}: our model differs from dm_control\'s (a mocap target), so do the states')
+  rng = np.random.default_rng(0)
+  physics.data.qvel[:] = rng.normal(0, 2, physics.model.nv)
+  physics.forward()
+  start = np.empty(size)
+  mujoco.mj_getState(physics.model.ptr, physics.data.ptr, start, host_lib.SPEC)
+  state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), 1))
+  state = state.replace(host=jnp.asarray(start.view(np.uint32))[None])
+  step = jax.jit(jax.vmap(env.step))
+  lower, upper = physics.model.actuator_ctrlrange.T
+  for _ in range(8):
+    action = rng.integers(-8, 9, env.action_dim) / 8  # on a grid where the ctrl map is exact in float32
+    state = step(state, jnp.asarray(action[None], jnp.float32))
+    physics.set_control(lower + (action + 1) / 2 * (upper - lower))
+    for _ in range(spec.action_repeat):
+      physics.step(env.mjx_task.n_sub_steps)
+  want = np.empty(size)
+  mujoco.mj_getState(physics.model.ptr, physics.data.ptr, want, host_lib.SPEC)
+  got = np.asarray(state.host[0]).view(np.float64)
+  np.testing.assert_array_equal(got, want)
+  np.testing.assert_allclose(np.asarray(state.data.qpos[0]), physics.data.qpos, rtol=1e-6, atol=1e-6)
+  assert not bool(state.invalid[0])
+
+
+def test_host_physics_matches_mjx_physics_and_flags_bad_states():
+  task = 'cheetah-run'
+  mjx_env = make_env(task, 'mjx', 'state')
+  host_env = make_env(task, 'mjx', 'state', physics='host')
+  keys = jax.random.split(jax.random.key(1), 3)
+  a, b = jax.jit(jax.vmap(mjx_env.reset))(keys), jax.jit(jax.vmap(host_env.reset))(keys)
+  step_a, step_b = jax.jit(jax.vmap(mjx_env.step)), jax.jit(jax.vmap(host_env.step))
+  for t in range(10):
+    actions = jax.random.uniform(jax.random.key(t), (3, mjx_env.action_dim), minval=-1, maxval=1)
+    a, b = step_a(a, actions), step_b(b, actions)
+    # float32 MJX against float64 MuJoCo: the same dynamics to float32 accuracy.
+    np.testing.assert_allclose(np.asarray(b.obs), np.asarray(a.obs), atol=1e-3, rtol=1e-3)
+    np.testing.assert_allclose(np.asarray(b.reward), np.asarray(a.reward), atol=1e-4)
+  assert not np.any(np.asarray(b.invalid))
+  # A state MuJoCo rejects (non-finite velocity) marks the env invalid instead of being reset silently.
+  bits = np.asarray(b.host).copy()
+  states = bits.view(np.float64)
+  nq = host_env.mj_model.nq
+  states[1, 1 + nq] = np.nan  # qvel[0] (the state is time, qpos, qvel, ...)
+  b = step_b(b.replace(host=jnp.asarray(bits)), jnp.zeros((3, mjx_env.action_dim)))
+  assert np.asarray(b.invalid).tolist() == [False, True, False]
+
+
+def test_host_physics_renders_the_same_frames_as_mjx_physics():
+  task = 'cartpole-swingup'
+  frames = []
+  for physics in ('mjx', 'host'):
+    env = make_env(task, 'mjx', 'pixels', physics=physics)
+    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(2), 2))
+    step = jax.jit(jax.vmap(env.step))
+    for t in range(3):
+      state = step(state, jax.random.uniform(jax.random.key(t), (2, env.action_dim), minval=-1, maxval=1))
+    frames.append(np.asarray(state.obs, np.float32))
+  # The same poses to float32 accuracy: at most a few edge pixels differ.
+  assert np.mean(np.abs(frames[0] - frames[1])) < 0.5
+  assert np.mean(frames[0] != frames[1]) < 0.01

@@ -55,6 +55,21 @@ def test_smoke_run_pixels_writes_outputs(tmp_path, backend):
     assert 1 < gif.n_frames <= 21 and gif.size == (84, 84)
 
 
+def test_run_with_host_physics_writes_outputs_and_checkpoints(tmp_path):
+  # physics='host': MuJoCo's C step called back from inside the compiled chunk (envs/host.py); pixels
+  # with it: tests/test_envs.py.
+  config = Config(**STATE, physics='host')
+  rows = train.train_and_evaluate(config, str(tmp_path))
+  assert [r['env_step'] for r in rows] == [320, 640] and all(np.isfinite(r['ret']) for r in rows)
+  metrics = read_metrics(tmp_path)
+  assert np.isfinite(metrics[-1]['total']) and metrics[-1]['env_invalid'] == 0
+  assert Checkpointer(str(tmp_path)).latest_step() == 2
+  # The float64 physics state is part of the checkpoint (EnvState.host).
+  restored, _ = Checkpointer(str(tmp_path)).restore(2, train.checkpointed(train.init_seeds(
+      train.make_train(config))), config)
+  assert jax.tree.leaves(restored)  # restores into the host-physics state structure
+
+
 def _cli_overrides(config_kwargs):
   return [f'--set={k}={v}' for k, v in config_kwargs.items()]
 
@@ -200,6 +215,7 @@ def test_sharded_seeds_match_single_device(tmp_path, runs):
     (['--env_steps=-5'], 'invalid env_steps=-5'),
     (['--backend=brax'], "invalid backend='brax'"),
     (['--planner=mppi'], "invalid planner='mppi'"),
+    (['--physics=warp'], "invalid physics='warp'"),
 ])
 def test_bad_flags_exit_with_one_line_and_write_nothing(tmp_path, args, message):
   workdir = tmp_path / 'run'

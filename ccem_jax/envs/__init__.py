@@ -19,7 +19,7 @@ __all__ = ['EnvState', 'MjxEnv', 'MjxTask', 'DmcEnv', 'make_env', 'check_action'
 
 def make_env(task: str, backend: str = 'mjx', obs: str = 'pixels', seed: int = 0, *,
              action_repeat: Optional[int] = None, episode_length: int = 1000,
-             img_size: int = 84) -> Union[MjxEnv, DmcEnv]:
+             img_size: int = 84, physics: str = 'mjx') -> Union[MjxEnv, DmcEnv]:
   """One environment of `task` (a key of config.TASKS).
 
   Args:
@@ -30,6 +30,8 @@ def make_env(task: str, backend: str = 'mjx', obs: str = 'pixels', seed: int = 0
     action_repeat: None for Table 1's value.
     episode_length: environment steps per episode (a multiple of the action repeat).
     img_size: height and width of rendered frames.
+    physics: MJX backend only: 'mjx' (MJX on the device) or 'host' (MuJoCo's C step called back from
+      the compiled step, envs/host.py).
   Raises:
     ValueError naming the bad value and the allowed ones.
   """
@@ -39,6 +41,8 @@ def make_env(task: str, backend: str = 'mjx', obs: str = 'pixels', seed: int = 0
     raise ValueError(f'invalid backend={backend!r}: allowed {", ".join(config.BACKENDS)}')
   if obs not in config.OBS_TYPES:
     raise ValueError(f'invalid obs={obs!r}: allowed {", ".join(config.OBS_TYPES)}')
+  if physics not in config.PHYSICS:
+    raise ValueError(f'invalid physics={physics!r}: allowed {", ".join(config.PHYSICS)}')
   spec = config.TASKS[task]
   repeat = spec.action_repeat if action_repeat is None else action_repeat
   if not (isinstance(repeat, int) and repeat >= 1):
@@ -51,4 +55,4 @@ def make_env(task: str, backend: str = 'mjx', obs: str = 'pixels', seed: int = 0
                   episode_length=episode_length, img_size=img_size)
   from ccem_jax.envs.tasks import TASK_CLASSES  # pylint: disable=import-outside-toplevel
   return MjxEnv(TASK_CLASSES[task](), name=task, obs=obs, action_repeat=repeat,
-                episode_length=episode_length, img_size=img_size)
+                episode_length=episode_length, img_size=img_size, physics=physics)

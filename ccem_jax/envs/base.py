@@ -45,6 +45,8 @@ class EnvState:
   step:    () int32 environment steps since reset
   invalid: () bool, sticky: a non-finite action or physics state was seen since reset
   data:    mjx.Data (MJX backend) or (S,) float64 numpy physics state (dmc backend)
+  host:    None, or with physics='host' the float64 physics state as uint32 (envs/host.py); then
+           `data` holds its float32 fields
   """
   obs: chex.Array
   reward: chex.Array
@@ -52,6 +54,7 @@ class EnvState:
   step: chex.Array
   invalid: chex.Array
   data: Any
+  host: Any = None  # (2S,) uint32: float64 MuJoCo integration state (MJX backend, physics='host')
 
 
 def check_action(action, action_dim: int) -> np.ndarray:
@@ -217,8 +220,9 @@ class MjxEnv:
   """
 
   def __init__(self, task: MjxTask, *, name: str, obs: str, action_repeat: int,
-               episode_length: int, img_size: int):
+               episode_length: int, img_size: int, physics: str = 'mjx'):
     self.task = name
+    self.physics = physics
     self.obs_type = obs
     self.action_repeat = action_repeat
     self.episode_length = episode_length
@@ -230,6 +234,11 @@ class MjxEnv:
     self.init_data = mjx.put_data(self.mj_model, mj_data)  # dm_control's reset(): qpos0, forwarded.
     self.action_dim = int(self.mj_model.nu)
     self._ctrl_range = jnp.asarray(self.mj_model.actuator_ctrlrange, jnp.float32)
+    self._host = None
+    if physics == 'host':
+      from ccem_jax.envs.host import FIELDS, HostPhysics  # pylint: disable=import-outside-toplevel
+      self._host = HostPhysics(self.mj_model, task.n_sub_steps,
+                               {f: getattr(self.init_data, f).shape for f in FIELDS})
     if obs == 'pixels':
       from ccem_jax.envs.render import make_renderer  # pylint: disable=import-outside-toplevel
       self._renderer = make_renderer(self.mj_model, height=img_size, width=img_size, camera=0)
@@ -256,12 +265,13 @@ class MjxEnv:
     chex.assert_shape(key, () if typed else (2,))
     m = self.mjx_model
     d = forward(m, self.mjx_task.initialize(key, m, self.init_data))
+    host = None if self._host is None else self._host.jax_initial_state(d)
     if self._renderer is None:
       obs = self.mjx_task.observation(m, d).astype(jnp.float32)
     else:
       obs = jnp.tile(self._frame(d), (1, 1, FRAME_STACK))
     return EnvState(obs=obs, reward=jnp.float32(0.0), done=jnp.bool_(False), step=jnp.int32(0),
-                    invalid=~_finite(d), data=d)
+                    invalid=~_finite(d), data=d, host=host)
 
   def step(self, state: EnvState, action: jax.Array) -> EnvState:
     """`action_repeat` environment steps with the same action.
@@ -287,7 +297,13 @@ class MjxEnv:
       d = physics_step(m, d, self.mjx_task.n_sub_steps)
       return d, self.mjx_task.reward(m, d)
 
-    d, rewards = jax.lax.scan(env_step, d, None, length=self.action_repeat)
+    if self._host is None:
+      host = None
+      d, rewards = jax.lax.scan(env_step, d, None, length=self.action_repeat)
+    else:  # all repeats in one callback; rewards from the fields after each repeat
+      host, fields = self._host.jax_step(state.host, d, self.action_repeat)
+      rewards = jax.vmap(lambda f: self.mjx_task.reward(m, d.replace(**f)))(fields)
+      d = d.replace(**{f: v[-1] for f, v in fields.items()})
     if self._renderer is None:
       obs = self.mjx_task.observation(m, d).astype(jnp.float32)
     else:
@@ -295,7 +311,7 @@ class MjxEnv:
     t = state.step + self.action_repeat
     return EnvState(obs=obs, reward=jnp.sum(rewards).astype(jnp.float32),
                     done=t >= self.episode_length, step=t,
-                    invalid=state.invalid | ~action_ok | ~_finite(d), data=d)
+                    invalid=state.invalid | ~action_ok | ~_finite(d), data=d, host=host)
 
 
 def _finite(d: mjx.Data) -> jax.Array:
