@@ -434,14 +434,20 @@ def checkpointed(states: RunState) -> dict:
   return dict(agent=states.agent, planner=states.planner, replay=states.replay, key=states.key)
 
 
-def chunk_updates(config: Config, chunk: int) -> int:
-  """Updates per seed in evaluation period `chunk` (the schedule of `make_train`'s chunk, on the host)."""
+def chunk_schedule(config: Config, chunk: int) -> tuple[np.ndarray, np.ndarray]:
+  """(episodes,) bool masks of evaluation period `chunk`, the schedule of `make_train`'s chunk on the host:
+  the episode learns (one update per agent step); it is the first to learn (`seed_steps` updates first)."""
   per_episode = config.agent_steps_per_episode
   episodes = config.eval_every // config.episode_length
   ep_start = (chunk * episodes + np.arange(episodes)) * per_episode
   learning = ep_start >= config.seed_steps
-  first = learning & (ep_start - per_episode < config.seed_steps)
-  return int(learning.sum() * per_episode + first.sum() * config.seed_steps)
+  return learning, learning & (ep_start - per_episode < config.seed_steps)
+
+
+def chunk_updates(config: Config, chunk: int) -> int:
+  """Updates per seed in evaluation period `chunk`."""
+  learning, first = chunk_schedule(config, chunk)
+  return int(learning.sum() * config.agent_steps_per_episode + first.sum() * config.seed_steps)
 
 
 def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, video: bool = False,
@@ -496,9 +502,7 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
     start_step = c * steps_per_chunk
     states, metrics = run_chunk(states, jnp.int32(start_step))
     metrics = jax.device_get(metrics)
-    learning = start_step + config.agent_steps_per_episode * np.arange(
-        trainer.episodes_per_chunk) >= config.seed_steps
-    summaries = summarize_chunk(config, metrics, learning)
+    summaries = summarize_chunk(config, metrics, chunk_schedule(config, c)[0])
     bad = [s for s, row in zip(seeds, summaries) if not all(np.isfinite(list(row.values())))]
     env_step = (c + 1) * config.eval_every
     invalid = [s for s, row in zip(seeds, summaries) if row['env_invalid'] > 0]

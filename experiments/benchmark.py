@@ -236,7 +236,7 @@ def bench_physics():
         _row('physics', f'mjx {task} x{n} sub-steps, {name}', batch, seconds, batch, 'env-steps')
       host_physics = host_env._host  # pylint: disable=protected-access
       bits = jax.jit(jax.vmap(host_physics.jax_initial_state))(states.data)
-      one = jax.vmap(lambda b, d, c: host_physics.jax_step(b, d.replace(ctrl=c))[0], in_axes=(0, 0, 0))
+      one = jax.vmap(lambda b, d, c: host_physics.jax_step(b, d.replace(ctrl=c))[0])
       step = in_scan(lambda b, c: one(b, states.data, c))
       seconds = _time(step, bits, ctrl) / _PHYSICS_STEPS
       _row('physics', f'mjx {task} x{n} sub-steps, MuJoCo C called back (physics=host)', batch, seconds,

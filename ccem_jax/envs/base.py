@@ -222,7 +222,6 @@ class MjxEnv:
   def __init__(self, task: MjxTask, *, name: str, obs: str, action_repeat: int,
                episode_length: int, img_size: int, physics: str = 'mjx'):
     self.task = name
-    self.physics = physics
     self.obs_type = obs
     self.action_repeat = action_repeat
     self.episode_length = episode_length

@@ -20,9 +20,9 @@ import jax
 import jax.numpy as jnp
 
 # mjData fields the renderer, rewards and observations read; refreshed (as float32) after every step.
-FIELDS = ('time', 'qpos', 'qvel', 'act', 'xpos', 'xmat', 'xquat', 'geom_xpos', 'geom_xmat', 'cam_xpos',
-          'cam_xmat', 'site_xpos', 'site_xmat', 'subtree_com', 'cvel', 'sensordata', 'mocap_pos',
-          'mocap_quat', 'qacc_warmstart')
+# The others keep their reset values: the float64 state in EnvState.host is the physics state.
+FIELDS = ('time', 'qpos', 'qvel', 'xpos', 'xmat', 'geom_xpos', 'geom_xmat', 'cam_xpos', 'cam_xmat',
+          'site_xpos', 'site_xmat', 'subtree_com', 'sensordata', 'mocap_pos')
 SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 # Warnings after which MuJoCo's C step resets the state itself (dm_control raises PhysicsError instead).
 _BAD = (mujoco.mjtWarning.mjWARN_BADQPOS, mujoco.mjtWarning.mjWARN_BADQVEL,
