@@ -1,7 +1,7 @@
 """ccem_jax: TD-MPC with the Curiosity Cross-Entropy Method and temporal contrastive learning, in JAX.
 
 Importing the package turns off XLA:CPU's concurrency-optimized scheduler (unless XLA_FLAGS already names
-it): with it, multi-seed pixel training deadlocked on a 2-core CPU (BUILD_NOTES.md, "Known problem"). The flag
+it): with it, multi-seed pixel training deadlocked on a 2-core CPU (BUILD_NOTES.md, "Known problems"). The flag
 touches only the CPU backend and takes effect when JAX starts its backends, so import ccem_jax before the
 first JAX computation of a CPU process.
 """

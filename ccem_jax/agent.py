@@ -61,10 +61,13 @@ class TrainState:
 
 class Agent(NamedTuple):
   """init(key) -> TrainState; update(state, batch, key) -> (state, metrics) (jitted);
-  losses(params, state, batch, key) -> dict of every loss (pure, differentiable in params)."""
+  losses(params, state, batch, key) -> dict of every loss (pure, differentiable in params);
+  update_encoder_map(states, batches, keys, groups=1): `update` of seeds stacked on axis 0 with only
+  the encoder run seed after seed (jitted)."""
   init: Callable[[chex.PRNGKey], TrainState]
   update: Callable[[TrainState, Batch, chex.PRNGKey], tuple[TrainState, dict]]
   losses: Callable[[Params, TrainState, Batch, chex.PRNGKey], dict]
+  update_encoder_map: Callable[..., tuple[TrainState, dict]]
 
 
 def _scale_grad(x: chex.Array, scale: float) -> chex.Array:
@@ -141,23 +144,40 @@ def make_agent(config: Config, nets: Networks) -> Agent:
       Eq. 4; 0 when off), max_extrinsic, max_intrinsic (the raised maxima), total (the differentiated
       objective); and td_error (B,) the lambda-weighted L1 TD error for replay priorities.
     """
+    obs, keys = prepare(batch, key)
+    z_obs, z_target_tp1 = encodings(params['encoder'], state.target_params['encoder'], obs)
+    return latent_losses(params, state, batch, keys, z_obs, z_target_tp1)
+
+  def prepare(batch: Batch, key: chex.PRNGKey) -> tuple[chex.Array, tuple[chex.PRNGKey, ...]]:
+    """The augmented observations (H+1, B, ...) of `batch` (pixels only) and the two policy-noise keys."""
+    key_aug, key_target_pi, key_pi = jax.random.split(key, 3)
+    obs = batch.obs
+    if obs.ndim == 5:  # (H+1, B, height, width, channels) pixels; states are not augmented.
+      obs = augment(obs, key_aug, config.shift_pad)
+    return obs, (key_target_pi, key_pi)
+
+  def encodings(encoder: Params, target_encoder: Params,
+                obs: chex.Array) -> tuple[chex.Array, chex.Array]:
+    """z_obs = h(aug o_0..H) (H+1, B, L), online; z_target_tp1 = h_target(aug o_1..H) (H, B, L), no grad.
+
+    One augmentation draw per observation is shared by every consumer of it."""
+    sg = jax.lax.stop_gradient
+    if config.use_intrinsic:  # Eq. 9 moves the encoder through every h(o_t).
+      z_obs = nets.encode(encoder, obs)
+    else:  # Only z_0 carries a gradient: the other H encodings skip the backward pass (same values).
+      z_obs = jnp.concatenate([nets.encode(encoder, obs[:1]), sg(nets.encode(encoder, obs[1:]))])
+    return z_obs, sg(nets.encode(target_encoder, obs[1:]))
+
+  def latent_losses(params: Params, state: TrainState, batch: Batch, keys: tuple[chex.PRNGKey, ...],
+                    z_obs: chex.Array, z_target_tp1: chex.Array) -> dict:
+    """`losses` from the encodings on: everything after the encoder (see `losses`)."""
     horizon, batch_size = batch.action.shape[:2]
     chex.assert_shape(batch.reward, (horizon, batch_size))
     chex.assert_shape(batch.weights, (batch_size,))
     chex.assert_axis_dimension(batch.obs, 0, horizon + 1)
-    key_aug, key_target_pi, key_pi = jax.random.split(key, 3)
+    chex.assert_axis_dimension(z_obs, 0, horizon + 1)
+    key_target_pi, key_pi = keys
     sg = jax.lax.stop_gradient
-
-    obs = batch.obs
-    if obs.ndim == 5:  # (H+1, B, height, width, channels) pixels; states are not augmented.
-      obs = augment(obs, key_aug, config.shift_pad)
-    # One augmentation draw per observation is shared by every consumer of it.
-    if config.use_intrinsic:  # Eq. 9 moves the encoder through every h(o_t).
-      z_obs = nets.encode(params['encoder'], obs)  # (H+1, B, L)
-    else:  # Only z_0 carries a gradient: the other H encodings skip the backward pass (same values).
-      z_obs = jnp.concatenate([nets.encode(params['encoder'], obs[:1]),
-                               sg(nets.encode(params['encoder'], obs[1:]))])
-    z_target_tp1 = sg(nets.encode(state.target_params['encoder'], obs[1:]))  # (H, B, L)
 
     # Eq. 3: curiosity of the forward model on online latents of real observations, no gradient.
     z_pred_tp1 = nets.next(sg(params), sg(z_obs[:-1]), batch.action)
@@ -257,6 +277,10 @@ def make_agent(config: Config, nets: Networks) -> Agent:
       return out['total'], out
 
     grads, metrics = jax.grad(objective, has_aux=True)(state.params)
+    return apply_gradients(state, grads, metrics)
+
+  def apply_gradients(state: TrainState, grads: Params, metrics: dict) -> tuple[TrainState, dict]:
+    """The optimiser step on `grads`, then the EMA targets and the raised maxima of `metrics`."""
     updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
     params = optax.apply_updates(state.params, updates)
 
@@ -276,4 +300,34 @@ def make_agent(config: Config, nets: Networks) -> Agent:
         update_step=state.update_step + 1)
     return state, metrics
 
-  return Agent(init=jax.jit(init), update=jax.jit(update), losses=losses)
+  def update_encoder_map(states: TrainState, batches: Batch, keys: chex.PRNGKey,
+                         groups: int = 1) -> tuple[TrainState, dict]:
+    """`update` of a stack of seeds (axis 0 of every argument): the encoder of each seed runs seed after
+    seed (`lax.map`), everything else, the optimiser included, is vmapped over the seeds.
+
+    Vmapping a convolution over per-seed weights makes it one grouped convolution, slow on GPUs;
+    mapping only the encoder keeps its convolutions per seed and batches the many small ops of the
+    rest. The seeds' losses are independent, so the gradient of their sum is each seed's own. With
+    `groups` > 1 (one per device), the seeds are split into that many groups, vmapped, and mapped
+    within a group.
+    """
+    obs, noise_keys = jax.vmap(prepare)(batches, keys)
+
+    def in_groups(x):
+      return x.reshape((groups, -1) + x.shape[1:])
+
+    def seed_by_seed(encoder, target_encoder, obs):
+      args = jax.tree.map(in_groups, (encoder, target_encoder, obs))
+      out = jax.vmap(lambda a: jax.lax.map(lambda b: encodings(*b), a))(args)
+      return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
+
+    def objective(params):
+      z_obs, z_target_tp1 = seed_by_seed(params['encoder'], states.target_params['encoder'], obs)
+      out = jax.vmap(latent_losses)(params, states, batches, noise_keys, z_obs, z_target_tp1)
+      return jnp.sum(out['total']), out
+
+    grads, metrics = jax.grad(objective, has_aux=True)(states.params)
+    return jax.vmap(apply_gradients)(states, grads, metrics)
+
+  return Agent(init=jax.jit(init), update=jax.jit(update), losses=losses,
+               update_encoder_map=jax.jit(update_encoder_map, static_argnames='groups'))

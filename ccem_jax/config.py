@@ -40,7 +40,7 @@ DECAY_CLOCKS = ('env_step', 'update_step')
 INVERSE_REDUCTIONS = ('sum', 'mean')
 CONSISTENCY_REDUCTIONS = ('mean', 'sum')
 ENCODER_DTYPES = ('float32', 'bfloat16')
-SEED_UPDATES = ('auto', 'map', 'vmap')
+SEED_UPDATES = ('auto', 'map', 'encoder_map', 'vmap')
 
 # Named ablations of the paper (§V.E) as (planner, contrastive) pairs.
 VARIANTS: dict[str, dict[str, object]] = {
@@ -139,8 +139,9 @@ class Config:
   # --- Run ---
   seed: int = 0  # First seed; seed i of an N-seed run is seed + i.
   num_seeds: int = 1  # Seeds vmapped in one process.
-  # Updates of the seeds: 'map' one after another, 'vmap' batched together (one grouped conv), 'auto' map
-  # on GPU, vmap elsewhere (measured fastest on each: BUILD_NOTES.md). Results are the same either way.
+  # Updates of the seeds: 'map' one after another, 'vmap' batched together (one grouped conv),
+  # 'encoder_map' only the encoder one seed after another and the rest batched; 'auto' map on GPU, vmap
+  # elsewhere (measured fastest on each: BUILD_NOTES.md). Results are the same either way.
   seed_update: str = 'auto'
   env_steps: int = 100_000  # Environment steps of training.
   eval_every: int = 10_000  # Environment steps between evaluations.

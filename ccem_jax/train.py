@@ -47,7 +47,8 @@ class RunState:
 
 
 class Trainer(NamedTuple):
-  """Pure pieces of training. `init` is for one seed; the others take every seed's state stacked on axis 0."""
+  """Pure pieces of training. `init` is for one seed, `init_seeds` for a stack of keys; the others take
+  every seed's state stacked on axis 0."""
   config: Config
   env: Any
   nets: networks_lib.Networks
@@ -56,6 +57,7 @@ class Trainer(NamedTuple):
   eval_planner: Any
   replay: Any
   init: Callable[[chex.PRNGKey], RunState]
+  init_seeds: Callable[[chex.Array], RunState]  # keys (S, 2) -> RunStates stacked on axis 0
   # (run_states, obs_t, action_t, reward_t, obs_tp1 (all S, ...), agent step, learning) ->
   # (run_states, per-step metrics (S,) incl. planner_std): replay insert and, if learning, one update per
   # seed.
@@ -114,18 +116,31 @@ def make_train(config: Config) -> Trainer:
     return RunState(agent=agent.init(key_agent), planner=planner.init(jnp.int32(0)), env=env_state,
                     replay=replay.init(), key=key_run)
 
+  def init_many(keys):
+    """`init` of every key, the same values. The agents are initialised seed after seed (`lax.map`):
+    vmapped, the default-size agent init deadlocked XLA:CPU with 2 seeds (BUILD_NOTES.md, "Known
+    problems"); the rest stays vmapped, so a sharded replay is never built whole on one device."""
+    key_agent, key_env, key_run = jnp.moveaxis(jax.vmap(lambda k: jax.random.split(k, 3))(keys), 1, 0)
+    return RunState(agent=jax.lax.map(agent.init, key_agent),
+                    planner=jax.vmap(lambda _: planner.init(jnp.int32(0)))(keys),
+                    env=jax.vmap(env.reset)(key_env) if on_mjx else None,
+                    replay=jax.vmap(lambda _: replay.init())(keys), key=key_run)
+
   num_groups = _seed_groups(config.num_seeds)
   seed_update = resolve_seed_update(config.seed_update)
 
   def update_seeds(rss, keys):
     """One update of every seed (stacked on axis 0): replay sampling and priorities are vmapped; the
     agent update is vmapped or, with `seed_update='map'`, run seed after seed (lax.map), which keeps
-    XLA from turning per-seed conv weights into one grouped convolution. With several devices the
+    XLA from turning per-seed conv weights into one grouped convolution; `'encoder_map'` maps only the
+    encoder and vmaps the rest (`Agent.update_encoder_map`). With several devices the
     seeds are split into one group per device and only the seeds within a group are mapped."""
     keys = jax.vmap(jax.random.split)(keys)
     batches = jax.vmap(replay.sample)(rss.replay, keys[:, 0])
     if seed_update == 'vmap':
       agent_states, metrics = jax.vmap(agent.update)(rss.agent, batches, keys[:, 1])
+    elif seed_update == 'encoder_map':
+      agent_states, metrics = agent.update_encoder_map(rss.agent, batches, keys[:, 1], num_groups)
     else:
       grouped = lambda x: x.reshape((num_groups, -1) + x.shape[1:])
       args = jax.tree.map(grouped, (rss.agent, batches, keys[:, 1]))
@@ -244,7 +259,8 @@ def make_train(config: Config) -> Trainer:
     return returns
 
   return Trainer(config=config, env=env, nets=nets, agent=agent, planner=planner,
-                 eval_planner=eval_planner, replay=replay, init=init, learn_step=learn_step,
+                 eval_planner=eval_planner, replay=replay, init=init, init_seeds=init_many,
+                 learn_step=learn_step,
                  chunk_seeds=chunk_seeds, act_seeds=act_seeds,
                  pretrain=pretrain_seeds,
                  evaluate_seeds=jax.jit(evaluate_seeds) if on_mjx else None,
@@ -274,8 +290,7 @@ def init_seeds(trainer: Trainer) -> RunState:
   config = trainer.config
   keys = jnp.stack([jax.random.PRNGKey(config.seed + i) for i in range(config.num_seeds)])
   sharding = seed_sharding(config.num_seeds)
-  init = jax.jit(jax.vmap(trainer.init), out_shardings=sharding)
-  return init(keys)
+  return jax.jit(trainer.init_seeds, out_shardings=sharding)(keys)
 
 
 def eval_keys(config: Config, chunk: int) -> chex.Array:

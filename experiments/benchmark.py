@@ -27,6 +27,8 @@ _PLAN_BATCHES = flags.DEFINE_list('plan_batches', ['1', '64'], 'Env batch sizes 
 _ENV_BATCHES = flags.DEFINE_list('env_batches', ['1', '64', '1024'], 'Env batch sizes (env part).')
 _UPDATE_BATCH = flags.DEFINE_integer('update_batch', 256, 'Batch size of the update part.')
 _UPDATE_SEEDS = flags.DEFINE_list('update_seeds', ['1'], 'Seeds vmapped in the update part.')
+_UPDATE_WAYS = flags.DEFINE_list('update_ways', ['vmap', 'map', 'encoder_map'],
+                                 'seed_update ways timed for several seeds in the update part.')
 _TRAIN_SEEDS = flags.DEFINE_list('train_seeds', ['1', '5'], 'Seeds of the end-to-end part.')
 _TRAIN_ENV_STEPS = flags.DEFINE_integer('train_env_steps', 20_000, 'Env steps of the train part.')
 _LOOP_STEPS = flags.DEFINE_integer('loop_steps', 50, 'Agent steps per timed call of the loop part.')
@@ -135,16 +137,18 @@ def bench_update():
          f'{_flops(grad, enc, online) / 1e9:.1f} GFLOP')
   peak = _PEAK_FLOPS.get(jax.devices()[0].device_kind)
   for seeds in map(int, _UPDATE_SEEDS.value):
-    states = jax.vmap(agent.init)(jax.random.split(key, seeds))
+    # Seed after seed: the vmapped default-size agent init deadlocks XLA:CPU (BUILD_NOTES.md).
+    states = jax.jit(lambda k: jax.lax.map(agent.init, k))(jax.random.split(key, seeds))
     batches = jax.tree.map(lambda x: jnp.broadcast_to(x, (seeds,) + x.shape), batch)
     keys = jax.random.split(key, seeds)
     ways = {'vmap': jax.vmap(agent.update),
-            'map': lambda s, b, k: jax.lax.map(lambda a: agent.update(*a), (s, b, k))}
-    for way in (['vmap', 'map'] if seeds > 1 else ['vmap']):
+            'map': lambda s, b, k: jax.lax.map(lambda a: agent.update(*a), (s, b, k)),
+            'encoder_map': agent.update_encoder_map}
+    for way in (_UPDATE_WAYS.value if seeds > 1 else ['vmap']):
       update = jax.jit(ways[way])
       # The whole new state is returned: returning only a loss would let XLA drop the backward pass.
       seconds = _time(jax.jit(lambda s: update(s, batches, keys)), states)
-      note = (f'{seeds} seed(s) {way}ped; {flops / 1e9:.1f} GFLOP per seed (XLA cost analysis)'
+      note = (f'{seeds} seed(s), seed_update={way}; {flops / 1e9:.1f} GFLOP per seed (XLA cost analysis)'
               if seeds > 1 else f'1 seed; {flops / 1e9:.1f} GFLOP (XLA cost analysis)')
       if peak:
         bf16 = config.encoder_dtype == 'bfloat16'

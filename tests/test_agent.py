@@ -207,6 +207,25 @@ def test_vmap_over_seeds_equals_separate_updates():
                                                                   state_i.target_params, metrics_i))
 
 
+@pytest.mark.parametrize('variant, groups', [('ccem', 1), ('ccem', 2), ('tdmpc', 1)])
+def test_encoder_map_over_seeds_equals_separate_updates(variant, groups):
+  # seed_update='encoder_map': the encoder seed by seed, the rest vmapped; on pixels, where it matters.
+  config = Config.from_variant(variant, **dict(TINY, obs='pixels', horizon=2, batch_size=4))
+  obs_shape = (40, 40, 9)
+  agent = _agent(config, obs_shape)
+  keys_init = jax.random.split(jax.random.PRNGKey(0), 4)
+  keys_update = jax.random.split(jax.random.PRNGKey(1), 4)
+  batches = jax.vmap(lambda k: _batch(k, obs_shape, 2, 4))(jax.random.split(jax.random.PRNGKey(2), 4))
+  stacked = jax.tree.map(lambda *x: jnp.stack(x), *[agent.init(k) for k in keys_init])
+  states, metrics = agent.update_encoder_map(stacked, batches, keys_update, groups)
+  for i in range(4):
+    state_i, metrics_i = agent.update(agent.init(keys_init[i]),
+                                      jax.tree.map(lambda x: x[i], batches), keys_update[i])
+    jax.tree.map(lambda a, b: np.testing.assert_allclose(a[i], b, rtol=1e-4, atol=1e-6),
+                 (states.params, states.target_params, states.opt_state, metrics),
+                 (state_i.params, state_i.target_params, state_i.opt_state, metrics_i))
+
+
 def test_ema_targets_follow_their_schedules():
   config = _config()
   agent = _agent(config)

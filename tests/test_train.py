@@ -183,6 +183,24 @@ def test_seed_i_of_n_seed_run_equals_single_seed_run(runs):
     np.testing.assert_allclose(a['total'], b['total'], rtol=1e-4, atol=1e-5)
 
 
+INIT_SCRIPT = r'''
+import jax, numpy as np
+from ccem_jax import train
+from ccem_jax.config import Config
+trainer = train.make_train(Config(obs='state', num_seeds=2))
+states = train.init_seeds(trainer)
+one = jax.jit(trainer.init)(jax.random.PRNGKey(1))
+jax.tree.map(lambda a, b: np.testing.assert_allclose(a[1], b, rtol=1e-6, atol=1e-7), states, one)
+'''
+
+
+def test_init_seeds_of_the_default_size_agent_finishes_and_equals_init():
+  # Vmapped, the default-size agent init deadlocked XLA:CPU with 2 seeds (BUILD_NOTES.md, "Known
+  # problems"): run in a subprocess so a regression fails on the timeout instead of hanging the suite.
+  subprocess.run([sys.executable, '-c', INIT_SCRIPT], check=True, cwd=ROOT, timeout=300,
+                 env=dict(os.environ, JAX_PLATFORMS='cpu'))
+
+
 SHARDED_SCRIPT = r'''
 import json, sys
 import jax
