@@ -465,6 +465,15 @@ def chunk_updates(config: Config, chunk: int) -> int:
   return int(learning.sum() * config.agent_steps_per_episode + first.sum() * config.seed_steps)
 
 
+def starts_in_time(config: Config, chunk: int, elapsed_s: float, last_chunk_s: float,
+                   time_limit_s: float) -> bool:
+  """Whether a time-limited call starts evaluation period `chunk` after an earlier period of this call:
+  only if it would end inside the limit at the pace of the previous one (`last_chunk_s`), and only if it
+  runs no more updates than that one (whose pace then says nothing, e.g. the end of the seed phase)."""
+  return (elapsed_s + last_chunk_s <= time_limit_s
+          and chunk_updates(config, chunk) <= chunk_updates(config, chunk - 1))
+
+
 def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, video: bool = False,
                        log_stream=None, time_limit_s: float | None = None) -> list[dict]:
   """Runs training with evaluation, logging and checkpoints. The only impure function of training.
@@ -507,9 +516,8 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
   stopped_early = False
   for c in range(chunks_done, num_chunks):
     t0 = time.time()
-    if time_limit_s is not None and c > chunks_done and (
-        t0 - wall_start + last_chunk_s > time_limit_s
-        or chunk_updates(config, c) > chunk_updates(config, c - 1)):
+    if time_limit_s is not None and c > chunks_done and not starts_in_time(
+        config, c, t0 - wall_start, last_chunk_s, time_limit_s):
       logger.message(f'time limit: stopped after env step {c * config.eval_every} of {config.env_steps}; '
                      f'continue with --resume')
       stopped_early = True

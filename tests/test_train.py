@@ -132,14 +132,17 @@ def test_chunk_updates_follows_the_seed_phase_schedule():
   assert [train.chunk_updates(Config(**TINY), c) for c in range(2)] == [40, 40]
 
 
-def test_time_limit_defers_a_period_with_more_updates_to_the_next_call(tmp_path):
+def test_time_limit_defers_a_period_with_more_updates_to_the_next_call():
+  # The decision of train_and_evaluate (a time-limited call that stops is tested above with a real run).
   # seed_steps=40: period 0 is all seed phase (no updates), period 1 starts learning (80 updates), so its
-  # pace is unknown and it waits for the next call however much time is left.
-  config = Config(**{**STATE, 'seed_steps': 40})
-  rows = train.train_and_evaluate(config, str(tmp_path), time_limit_s=1e6)
-  assert [r['env_step'] for r in rows] == [320]
-  rows = train.train_and_evaluate(config, str(tmp_path), resume=True, time_limit_s=1e6)
-  assert [r['env_step'] for r in rows] == [640]
+  # pace is unknown and it waits for the next call however much time is left; period 2 then runs 40.
+  config = Config(**{**STATE, 'env_steps': 960, 'seed_steps': 40})
+  assert [train.chunk_updates(config, c) for c in range(3)] == [0, 80, 40]
+  assert not train.starts_in_time(config, 1, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=1e6)
+  assert train.starts_in_time(config, 2, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=1e6)
+  # The pace rule: a period is started only if it would end inside the limit.
+  assert train.starts_in_time(config, 2, elapsed_s=5.0, last_chunk_s=5.0, time_limit_s=10.0)
+  assert not train.starts_in_time(config, 2, elapsed_s=5.0, last_chunk_s=5.1, time_limit_s=10.0)
 
 
 def test_unfinished_checkpoint_write_leaves_previous_usable(tmp_path, runs):
