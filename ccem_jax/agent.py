@@ -84,6 +84,14 @@ def _noisy_policy(nets: Networks, params: Params, z: chex.Array, key: chex.PRNGK
   return a + jax.lax.stop_gradient(jnp.clip(a, -1.0, 1.0) - a)
 
 
+def map_in_groups(fn: Callable, args: Any, groups: int) -> Any:
+  """fn over axis 0 of the pytree `args`, one element after another (`lax.map`) within each of `groups`
+  equal groups, the groups vmapped (one per device, so a sharded axis is never gathered)."""
+  grouped = jax.tree.map(lambda x: x.reshape((groups, -1) + x.shape[1:]), args)
+  out = jax.vmap(lambda a: jax.lax.map(fn, a))(grouped)
+  return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
+
+
 def _vmap2(fn: Callable) -> Callable:
   """fn of one (t, b) element mapped over leading (T, B) axes."""
   return jax.vmap(jax.vmap(fn))
@@ -313,16 +321,9 @@ def make_agent(config: Config, nets: Networks) -> Agent:
     """
     obs, noise_keys = jax.vmap(prepare)(batches, keys)
 
-    def in_groups(x):
-      return x.reshape((groups, -1) + x.shape[1:])
-
-    def seed_by_seed(encoder, target_encoder, obs):
-      args = jax.tree.map(in_groups, (encoder, target_encoder, obs))
-      out = jax.vmap(lambda a: jax.lax.map(lambda b: encodings(*b), a))(args)
-      return jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
-
     def objective(params):
-      z_obs, z_target_tp1 = seed_by_seed(params['encoder'], states.target_params['encoder'], obs)
+      z_obs, z_target_tp1 = map_in_groups(
+          lambda a: encodings(*a), (params['encoder'], states.target_params['encoder'], obs), groups)
       out = jax.vmap(latent_losses)(params, states, batches, noise_keys, z_obs, z_target_tp1)
       return jnp.sum(out['total']), out
 

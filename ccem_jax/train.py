@@ -110,21 +110,22 @@ def make_train(config: Config) -> Trainer:
   episodes_per_chunk = config.eval_every // config.episode_length
   on_mjx = config.backend == 'mjx'
 
+  def init_all_but_agent(key_env, key_run):
+    env_state = env.reset(key_env) if on_mjx else None
+    return RunState(agent=None, planner=planner.init(jnp.int32(0)), env=env_state,
+                    replay=replay.init(), key=key_run)
+
   def init(key):
     key_agent, key_env, key_run = jax.random.split(key, 3)
-    env_state = env.reset(key_env) if on_mjx else None
-    return RunState(agent=agent.init(key_agent), planner=planner.init(jnp.int32(0)), env=env_state,
-                    replay=replay.init(), key=key_run)
+    return init_all_but_agent(key_env, key_run).replace(agent=agent.init(key_agent))
 
   def init_many(keys):
     """`init` of every key, the same values. The agents are initialised seed after seed (`lax.map`):
     vmapped, the default-size agent init deadlocked XLA:CPU with 2 seeds (BUILD_NOTES.md, "Known
     problems"); the rest stays vmapped, so a sharded replay is never built whole on one device."""
     key_agent, key_env, key_run = jnp.moveaxis(jax.vmap(lambda k: jax.random.split(k, 3))(keys), 1, 0)
-    return RunState(agent=jax.lax.map(agent.init, key_agent),
-                    planner=jax.vmap(lambda _: planner.init(jnp.int32(0)))(keys),
-                    env=jax.vmap(env.reset)(key_env) if on_mjx else None,
-                    replay=jax.vmap(lambda _: replay.init())(keys), key=key_run)
+    rest = jax.vmap(init_all_but_agent)(key_env, key_run)
+    return rest.replace(agent=jax.lax.map(agent.init, key_agent))
 
   num_groups = _seed_groups(config.num_seeds)
   seed_update = resolve_seed_update(config.seed_update)
@@ -142,10 +143,8 @@ def make_train(config: Config) -> Trainer:
     elif seed_update == 'encoder_map':
       agent_states, metrics = agent.update_encoder_map(rss.agent, batches, keys[:, 1], num_groups)
     else:
-      grouped = lambda x: x.reshape((num_groups, -1) + x.shape[1:])
-      args = jax.tree.map(grouped, (rss.agent, batches, keys[:, 1]))
-      out = jax.vmap(lambda a: jax.lax.map(lambda b: agent.update(*b), a))(args)
-      agent_states, metrics = jax.tree.map(lambda x: x.reshape((-1,) + x.shape[2:]), out)
+      agent_states, metrics = agent_lib.map_in_groups(
+          lambda a: agent.update(*a), (rss.agent, batches, keys[:, 1]), num_groups)
     replay_states = jax.vmap(replay.update_priorities)(rss.replay, batches.indices,
                                                        metrics['td_error'])
     return rss.replace(agent=agent_states, replay=replay_states), metrics
