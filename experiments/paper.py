@@ -10,7 +10,14 @@ Back here, store the small CSV/JSONL files in the repo:
 
 Variants are ccem_jax.config.VARIANTS (ccem, non_contrastive, non_ccem, tdmpc); 5 seeds, 100k env steps,
 pixels, unless flags say otherwise. Files land in results/<task>/<variant>[-<backend>]/.
+
+The seeds of one (task, variant) may be split over calls or sessions: seed i of an N-seed run gives exactly
+the numbers of a 1-seed run with seed i (tests/test_train.py), so `--seed=0 --num_seeds=2` now and
+`--seed=2 --num_seeds=3` later make the 5-seed run. `collect` merges the seeds of such runs into one
+eval.csv (a seed collected again replaces its earlier rows) and keeps each run's metrics as
+metrics_s<first>-<last>.jsonl.
 """
+import csv
 import glob
 import os
 import shutil
@@ -26,6 +33,7 @@ _TASK = flags.DEFINE_string('task', 'cartpole-swingup', 'Task.')
 _VARIANT = flags.DEFINE_string('variant', 'ccem', f'One of {", ".join(config_lib.VARIANTS)}.')
 _BACKEND = flags.DEFINE_string('backend', 'mjx', 'mjx or dmc.')
 _SEEDS = flags.DEFINE_integer('num_seeds', 5, 'Seeds.')
+_SEED = flags.DEFINE_integer('seed', 0, 'First seed; the run has seeds seed .. seed + num_seeds - 1.')
 _ENV_STEPS = flags.DEFINE_integer('env_steps', 100_000, 'Environment steps.')
 _OUT = flags.DEFINE_string('out', None, 'Folder for the run outputs (run mode).')
 _SRC = flags.DEFINE_string('src', None, 'Folder with fetched outputs (collect mode).')
@@ -38,17 +46,19 @@ _WORKROOT = flags.DEFINE_string('workroot', '/tmp', 'Run folders live here (<wor
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def run_name(task: str, variant: str, backend: str) -> str:
-  return f'{task}__{variant}' + ('' if backend == 'mjx' else f'-{backend}')
+def run_name(task: str, variant: str, backend: str, seed: int, num_seeds: int) -> str:
+  """<task>__<variant>[-<backend>]__s<first seed>-<last seed>: the file-name prefix `collect` parses."""
+  return (f'{task}__{variant}' + ('' if backend == 'mjx' else f'-{backend}')
+          + f'__s{seed}-{seed + num_seeds - 1}')
 
 
 def run() -> None:
   from ccem_jax import train
   overrides = dict(config_lib.parse_override(t) for t in _SET.value)
   config = config_lib.Config.from_variant(_VARIANT.value, task=_TASK.value, backend=_BACKEND.value,
-                                          num_seeds=_SEEDS.value, env_steps=_ENV_STEPS.value,
-                                          **overrides)
-  name = run_name(config.task, _VARIANT.value, config.backend)
+                                          num_seeds=_SEEDS.value, seed=_SEED.value,
+                                          env_steps=_ENV_STEPS.value, **overrides)
+  name = run_name(config.task, _VARIANT.value, config.backend, config.seed, config.num_seeds)
   workdir = os.path.join(_WORKROOT.value, name)
   try:
     train.train_and_evaluate(config, workdir, resume=True, time_limit_s=_TIME_LIMIT.value)
@@ -59,13 +69,41 @@ def run() -> None:
         shutil.copy(os.path.join(workdir, part), os.path.join(_OUT.value, f'{name}__{part}'))
 
 
-def collect() -> None:
-  for path in sorted(glob.glob(os.path.join(_SRC.value, '*__*__*'))):
-    task, variant, part = os.path.basename(path).split('__')
-    dest = os.path.join(ROOT, 'results', task, variant)
+def merge_eval(src: str, dest: str) -> None:
+  """Adds the rows of `src` to the eval.csv `dest`; rows of a seed that `src` holds are replaced."""
+  with open(src, newline='') as f:
+    new = list(csv.DictReader(f))
+  seeds = {r['seed'] for r in new}
+  old = []
+  if os.path.exists(dest):
+    with open(dest, newline='') as f:
+      old = [r for r in csv.DictReader(f) if r['seed'] not in seeds]
+  rows = sorted(old + new, key=lambda r: (int(r['env_step']), int(r['seed'])))
+  tmp = dest + '.tmp'
+  with open(tmp, 'w', newline='') as f:
+    writer = csv.DictWriter(f, fieldnames=list(new[0].keys()) if new else ['env_step', 'seed'])
+    writer.writeheader()
+    writer.writerows(rows)
+  os.replace(tmp, dest)
+
+
+def collect(src: str, results: str = os.path.join(ROOT, 'results')) -> None:
+  """Stores the fetched run files of `src` under `results/<task>/<variant>/`."""
+  paths = sorted(glob.glob(os.path.join(src, '*__*__s*-*__*')))
+  if not paths:
+    sys.exit(f'error: invalid src={src!r}: no <task>__<variant>__s<a>-<b>__<file> files in it')
+  for path in paths:
+    task, variant, seeds, part = os.path.basename(path).split('__')
+    dest = os.path.join(results, task, variant)
     os.makedirs(dest, exist_ok=True)
-    shutil.copy(path, os.path.join(dest, part))
-    print(f'{path} -> {os.path.join(dest, part)}')
+    if part == 'eval.csv':
+      merge_eval(path, os.path.join(dest, part))
+      target = os.path.join(dest, part)
+    else:
+      stem, ext = os.path.splitext(part)
+      target = os.path.join(dest, f'{stem}_{seeds}{ext}')
+      shutil.copy(path, target)
+    print(f'{path} -> {target}')
 
 
 def main(argv):
@@ -80,7 +118,7 @@ def main(argv):
   else:
     if not _SRC.value or not os.path.isdir(_SRC.value):
       sys.exit(f'error: invalid src={_SRC.value!r}: allowed a folder of fetched outputs')
-    collect()
+    collect(_SRC.value)
 
 
 if __name__ == '__main__':
