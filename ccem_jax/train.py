@@ -465,23 +465,31 @@ def chunk_updates(config: Config, chunk: int) -> int:
 
 
 def starts_in_time(config: Config, chunk: int, elapsed_s: float, last_chunk_s: float,
-                   time_limit_s: float) -> bool:
+                   time_limit_s: float, update_s: float | None = None) -> bool:
   """Whether a time-limited call starts evaluation period `chunk` after an earlier period of this call:
-  only if it would end inside the limit at the pace of the previous one (`last_chunk_s`), and only if it
-  runs no more updates than that one (whose pace then says nothing, e.g. the end of the seed phase)."""
-  return (elapsed_s + last_chunk_s <= time_limit_s
-          and chunk_updates(config, chunk) <= chunk_updates(config, chunk - 1))
+  only if it would end inside the limit at the pace of the previous one (`last_chunk_s`). A period with
+  more updates than the previous one (whose pace then says nothing, e.g. the end of the seed phase) is
+  started only given `update_s`, the caller's estimate of one update of one seed in seconds (e.g. from
+  experiments/benchmark.py): then its extra updates are counted at that cost."""
+  extra = chunk_updates(config, chunk) - chunk_updates(config, chunk - 1)
+  if extra <= 0:
+    return elapsed_s + last_chunk_s <= time_limit_s
+  if update_s is None:
+    return False
+  return elapsed_s + last_chunk_s + extra * config.num_seeds * update_s <= time_limit_s
 
 
 def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, video: bool = False,
-                       log_stream=None, time_limit_s: float | None = None) -> list[dict]:
+                       log_stream=None, time_limit_s: float | None = None,
+                       update_s: float | None = None) -> list[dict]:
   """Runs training with evaluation, logging and checkpoints. The only impure function of training.
 
   With `video`, the last evaluation also writes `<workdir>/video_<env_step>.gif` (seed 0, one episode).
   With `time_limit_s`, no chunk is started that would end (at the pace of the previous chunk, checkpoint
   included) after that many seconds from the call, nor one with more updates than the previous chunk
-  (its pace is unknown: the seed phase's chunks run none, the chunk that ends it `seed_steps` at once);
-  such a chunk waits for the next call, where it runs first. The run stops at its last checkpoint, to be
+  (its pace is unknown: the seed phase's chunks run none, the chunk that ends it `seed_steps` at once)
+  unless `update_s` estimates one update of one seed (see `starts_in_time`); such a chunk waits for the
+  next call, where it runs first. The run stops at its last checkpoint, to be
   continued with `resume=True` (for machines that limit the length of one command).
   Returns the evaluation rows written. Raises DivergenceError on a non-finite loss (no checkpoint of the
   diverged chunk is written) and checkpoint.CheckpointError for an unusable checkpoint on resume.
@@ -516,7 +524,7 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
   for c in range(chunks_done, num_chunks):
     t0 = time.time()
     if time_limit_s is not None and c > chunks_done and not starts_in_time(
-        config, c, t0 - wall_start, last_chunk_s, time_limit_s):
+        config, c, t0 - wall_start, last_chunk_s, time_limit_s, update_s):
       logger.message(f'time limit: stopped after env step {c * config.eval_every} of {config.env_steps}; '
                      f'continue with --resume')
       stopped_early = True

@@ -41,6 +41,10 @@ _SET = flags.DEFINE_multi_string('set', [], 'Other Config fields, name=value.')
 _TIME_LIMIT = flags.DEFINE_float('time_limit_s', 540, 'Start no evaluation period that would end after this '
                                  'many seconds; the run stops at its last checkpoint and the next call '
                                  'with the same flags resumes it (on a machine kept warm).')
+_UPDATE_MS = flags.DEFINE_float('update_ms', None, 'Estimate of one update of one seed in ms (e.g. '
+                                 'benchmark.py --parts=update): lets a call start the period that ends the '
+                                 'seed phase (its updates counted at this cost) instead of leaving it to '
+                                 'the next call.')
 _WORKROOT = flags.DEFINE_string('workroot', '/tmp', 'Run folders live here (<workroot>/<run name>).')
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -61,7 +65,8 @@ def run() -> None:
   name = run_name(config.task, _VARIANT.value, config.backend, config.seed, config.num_seeds)
   workdir = os.path.join(_WORKROOT.value, name)
   try:
-    train.train_and_evaluate(config, workdir, resume=True, time_limit_s=_TIME_LIMIT.value)
+    train.train_and_evaluate(config, workdir, resume=True, time_limit_s=_TIME_LIMIT.value,
+                             update_s=None if _UPDATE_MS.value is None else _UPDATE_MS.value / 1e3)
   finally:  # whatever was evaluated comes back, also from a run cut short
     os.makedirs(_OUT.value, exist_ok=True)
     for part in ('eval.csv', 'metrics.jsonl'):

@@ -143,6 +143,15 @@ def test_time_limit_defers_a_period_with_more_updates_to_the_next_call():
   # The pace rule: a period is started only if it would end inside the limit.
   assert train.starts_in_time(config, 2, elapsed_s=5.0, last_chunk_s=5.0, time_limit_s=10.0)
   assert not train.starts_in_time(config, 2, elapsed_s=5.0, last_chunk_s=5.1, time_limit_s=10.0)
+  # Given an estimate of one update (of one seed), period 1 is started if its 80 extra updates fit:
+  # 1 + 1 + 80 * 0.1 = 10 s.
+  assert train.starts_in_time(config, 1, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=10.0, update_s=0.1)
+  assert not train.starts_in_time(config, 1, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=9.9,
+                                  update_s=0.1)
+  # ... counted for every seed: with 2 seeds the same period needs 18 s.
+  two = Config(**{**STATE, 'env_steps': 960, 'seed_steps': 40, 'num_seeds': 2})
+  assert not train.starts_in_time(two, 1, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=17.9, update_s=0.1)
+  assert train.starts_in_time(two, 1, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=18.0, update_s=0.1)
 
 
 def test_unfinished_checkpoint_write_leaves_previous_usable(tmp_path, runs):
