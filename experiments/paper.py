@@ -13,7 +13,9 @@ pixels, unless flags say otherwise. Files land in results/<task>/<variant>[-<bac
 
 The seeds of one (task, variant) may be split over calls or sessions: seed i of an N-seed run gives exactly
 the numbers of a 1-seed run with seed i (tests/test_train.py), so `--seed=0 --num_seeds=2` now and
-`--seed=2 --num_seeds=3` later make the 5-seed run. `collect` merges the seeds of such runs into one
+`--seed=2 --num_seeds=3` later make the 5-seed run. `--split_seeds` trains the seeds of one call as 1-seed runs
+one after another: a machine lost mid-call then loses one seed's run, not all of them, and each run fits
+one command more easily. `collect` merges the seeds of such runs into one
 eval.csv (a seed collected again replaces its earlier rows) and keeps each run's metrics as
 metrics_s<first>-<last>.jsonl.
 """
@@ -22,10 +24,12 @@ import glob
 import os
 import shutil
 import sys
+import time
 
 import ccem_jax  # pylint: disable=unused-import  (first: sets the XLA:CPU flag before JAX starts)
 from absl import app
 from absl import flags
+from absl import logging
 
 from ccem_jax import config as config_lib
 
@@ -45,6 +49,10 @@ _UPDATE_MS = flags.DEFINE_float('update_ms', None, 'Estimate of one update of on
                                  'benchmark.py --parts=update): lets a call start the period that ends the '
                                  'seed phase (its updates counted at this cost) instead of leaving it to '
                                  'the next call.')
+_SPLIT = flags.DEFINE_bool('split_seeds', False, 'Train the seeds as 1-seed runs one after another (each '
+                            'its own run folder and files, resumed separately), instead of one vmapped run.')
+_MIN_START = flags.DEFINE_float('min_start_s', 150, 'With --split_seeds: start no further seed with less '
+                                'than this many seconds of --time_limit_s left (a first period always runs).')
 _WORKROOT = flags.DEFINE_string('workroot', '/tmp', 'Run folders live here (<workroot>/<run name>).')
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -56,22 +64,58 @@ def run_name(task: str, variant: str, backend: str, seed: int, num_seeds: int) -
           + f'__s{seed}-{seed + num_seeds - 1}')
 
 
-def run() -> None:
-  from ccem_jax import train
-  overrides = dict(config_lib.parse_override(t) for t in _SET.value)
-  config = config_lib.Config.from_variant(_VARIANT.value, task=_TASK.value, backend=_BACKEND.value,
-                                          num_seeds=_SEEDS.value, seed=_SEED.value,
-                                          env_steps=_ENV_STEPS.value, **overrides)
-  name = run_name(config.task, _VARIANT.value, config.backend, config.seed, config.num_seeds)
-  workdir = os.path.join(_WORKROOT.value, name)
+def finished(workdir: str, chunks: int) -> bool:
+  """Whether the run in `workdir` has checkpointed all its `chunks` evaluation periods."""
+  if not os.path.isdir(workdir):
+    return False
+  from ccem_jax.checkpoint import Checkpointer
+  ckpt = Checkpointer(workdir)
   try:
-    train.train_and_evaluate(config, workdir, resume=True, time_limit_s=_TIME_LIMIT.value,
-                             update_s=None if _UPDATE_MS.value is None else _UPDATE_MS.value / 1e3)
-  finally:  # whatever was evaluated comes back, also from a run cut short
-    os.makedirs(_OUT.value, exist_ok=True)
-    for part in ('eval.csv', 'metrics.jsonl'):
-      if os.path.exists(os.path.join(workdir, part)):
-        shutil.copy(os.path.join(workdir, part), os.path.join(_OUT.value, f'{name}__{part}'))
+    return ckpt.latest_step() == chunks
+  finally:
+    ckpt.close()
+
+
+def run(configs, out: str, workroot: str, time_limit_s: float, min_start_s: float,
+        update_s: float | None) -> None:
+  """Trains each (config, run name) of `configs` in turn in <workroot>/<run name>, resuming what an
+  earlier call left and skipping finished runs, and copies each run's files to `out`. Later runs wait
+  for the next call once one stops at the time limit, or when less than `min_start_s` is left."""
+  from ccem_jax import train
+  start = time.time()
+  for i, (config, name) in enumerate(configs):
+    workdir = os.path.join(workroot, name)
+    chunks = config.env_steps // config.eval_every
+    done = finished(workdir, chunks)
+    left = time_limit_s - (time.time() - start)
+    if not done and i > 0 and left < min_start_s:
+      print(f'{name}: not started, {left:.0f} s of the time limit left (min_start_s={min_start_s:g}); '
+            'the same command continues it', flush=True)
+      return
+    try:
+      if not done:
+        train.train_and_evaluate(config, workdir, resume=True, time_limit_s=left, update_s=update_s)
+    finally:  # whatever was evaluated comes back, also from a run cut short
+      os.makedirs(out, exist_ok=True)
+      for part in ('eval.csv', 'metrics.jsonl'):
+        if os.path.exists(os.path.join(workdir, part)):
+          shutil.copy(os.path.join(workdir, part), os.path.join(out, f'{name}__{part}'))
+    if not finished(workdir, chunks):  # stopped at the time limit
+      return
+
+
+def configs_from_flags():
+  """(config, run name) of the run, or with --split_seeds of each seed's 1-seed run."""
+  overrides = dict(config_lib.parse_override(t) for t in _SET.value)
+  groups = ([(s, 1) for s in range(_SEED.value, _SEED.value + _SEEDS.value)] if _SPLIT.value
+            else [(_SEED.value, _SEEDS.value)])
+  configs = []
+  for seed, num_seeds in groups:
+    config = config_lib.Config.from_variant(_VARIANT.value, task=_TASK.value, backend=_BACKEND.value,
+                                            num_seeds=num_seeds, seed=seed, env_steps=_ENV_STEPS.value,
+                                            **overrides)
+    configs.append((config, run_name(config.task, _VARIANT.value, config.backend, seed, num_seeds)))
+  return configs
 
 
 def merge_eval(src: str, dest: str) -> None:
@@ -119,7 +163,17 @@ def main(argv):
       sys.exit(f'error: invalid variant={_VARIANT.value!r}: allowed {", ".join(config_lib.VARIANTS)}')
     if not _OUT.value:
       sys.exit('error: invalid out=None: allowed a folder')
-    run()
+    try:
+      configs = configs_from_flags()
+    except ValueError as e:
+      sys.exit(f'error: {e}')
+    if not flags.FLAGS['verbosity'].present:  # orbax logs every checkpoint step at INFO
+      logging.set_verbosity(logging.WARNING)
+    if not os.environ.get('JAX_COMPILATION_CACHE_DIR'):  # later seeds and resumed calls skip compiling
+      import jax
+      jax.config.update('jax_compilation_cache_dir', os.path.join(_WORKROOT.value, 'jax_cache'))
+    run(configs, _OUT.value, _WORKROOT.value, _TIME_LIMIT.value, _MIN_START.value,
+        None if _UPDATE_MS.value is None else _UPDATE_MS.value / 1e3)
   else:
     if not _SRC.value or not os.path.isdir(_SRC.value):
       sys.exit(f'error: invalid src={_SRC.value!r}: allowed a folder of fetched outputs')

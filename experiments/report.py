@@ -45,7 +45,9 @@ def main():
   paper = paper_scores()
   lines = ['# Table 2 at 100k environment steps: ours beside the paper', '',
            'Mean ± std over seeds of the evaluation return (10 episodes per seed). Paper columns from '
-           'Table 2 of the paper (5 seeds). Built by `python experiments/report.py`.', '',
+           'Table 2 of the paper (5 seeds). Std is over seeds (numpy, ddof=0); a cell names how many seeds '
+           'it has. How each run was made (command, machine, wall time): [RUNS.md](RUNS.md). Built by '
+           '`python experiments/report.py`.', '',
            '| task | paper CCEM | paper TD-MPC | ' + ' | '.join(f'ours {v}' for v in VARIANTS) + ' |',
            '|---|---|---|' + '---|' * len(VARIANTS)]
   for task in TASKS:

@@ -50,3 +50,66 @@ def test_collect_merges_the_seeds_of_split_runs_and_replaces_a_seed_collected_ag
 def test_collect_of_a_folder_without_run_files_exits_naming_it(tmp_path):
   with pytest.raises(SystemExit, match='invalid src'):
     paper.collect(str(tmp_path), str(tmp_path / 'results'))
+
+
+class _FakeTraining:
+  """Stands in for train.train_and_evaluate: each call runs `periods` periods of the run (or what is left)
+  and writes their eval rows; `finished` reads the periods done."""
+
+  def __init__(self, periods):
+    self.periods, self.done, self.calls = periods, {}, []
+
+  def train(self, config, workdir, *, resume, time_limit_s, update_s):
+    assert resume
+    self.calls.append((os.path.basename(workdir), time_limit_s, update_s))
+    os.makedirs(workdir, exist_ok=True)
+    chunks = config.env_steps // config.eval_every
+    start = self.done.get(workdir, 0)
+    self.done[workdir] = min(chunks, start + self.periods)
+    _eval(os.path.join(workdir, 'eval.csv'),
+          [(config.eval_every * (c + 1), config.seed, 1.0, 1.0) for c in range(self.done[workdir])])
+    return []
+
+  def finished(self, workdir, chunks):
+    return self.done.get(workdir, 0) == chunks
+
+
+def _split_configs(seeds):
+  from ccem_jax.config import Config
+  out = []
+  for s in seeds:
+    config = Config(task='cartpole-swingup', seed=s, num_seeds=1, env_steps=30_000)
+    out.append((config, paper.run_name(config.task, 'ccem', 'mjx', s, 1)))
+  return out
+
+
+def test_split_seed_runs_go_one_after_another_resume_and_skip_finished(tmp_path, monkeypatch):
+  from ccem_jax import train
+  fake = _FakeTraining(periods=2)  # a call gets through 2 of a run's 3 periods
+  monkeypatch.setattr(train, 'train_and_evaluate', fake.train)
+  monkeypatch.setattr(paper, 'finished', fake.finished)
+  configs, root, out = _split_configs([0, 1]), str(tmp_path / 'runs'), str(tmp_path / 'out')
+  paper.run(configs, out, root, time_limit_s=500, min_start_s=100, update_s=0.02)
+  # Seed 0 stopped at the limit, so seed 1 waits; its files come back all the same.
+  assert [c[0] for c in fake.calls] == ['cartpole-swingup__ccem__s0-0']
+  assert fake.calls[0][2] == 0.02
+  assert len(_read(os.path.join(out, 'cartpole-swingup__ccem__s0-0__eval.csv'))) == 2
+  paper.run(configs, out, root, time_limit_s=500, min_start_s=100, update_s=None)
+  # The next call finishes seed 0 and goes on to seed 1 with the time that is left.
+  assert [c[0] for c in fake.calls[1:]] == ['cartpole-swingup__ccem__s0-0', 'cartpole-swingup__ccem__s1-1']
+  assert 0 < fake.calls[2][1] <= 500
+  paper.run(configs, out, root, time_limit_s=500, min_start_s=100, update_s=None)
+  # Seed 0 is finished and skipped; seed 1 resumes.
+  assert [c[0] for c in fake.calls[3:]] == ['cartpole-swingup__ccem__s1-1']
+  assert [len(_read(os.path.join(out, f'cartpole-swingup__ccem__s{s}-{s}__eval.csv'))) for s in (0, 1)] == [3, 3]
+
+
+def test_a_later_seed_is_not_started_without_min_start_s_left(tmp_path, monkeypatch, capsys):
+  from ccem_jax import train
+  fake = _FakeTraining(periods=3)
+  monkeypatch.setattr(train, 'train_and_evaluate', fake.train)
+  monkeypatch.setattr(paper, 'finished', fake.finished)
+  paper.run(_split_configs([0, 1]), str(tmp_path / 'out'), str(tmp_path / 'runs'), time_limit_s=50,
+            min_start_s=100, update_s=None)
+  assert [c[0] for c in fake.calls] == ['cartpole-swingup__ccem__s0-0']  # the first run always starts
+  assert 'cartpole-swingup__ccem__s1-1: not started' in capsys.readouterr().out
