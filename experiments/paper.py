@@ -5,6 +5,9 @@ On the GPU machine (outputs under $OUT):
       --variant=ccem --out=$OUT
 A run that does not fit one command stops at its last checkpoint before --time_limit_s; the same command again
 (on the still-warm machine, whose /tmp and compilation cache survive) resumes it.
+Or let the repo say what is next: `paper.py queue --out=$OUT [--set=physics=host --update_ms=20]` trains, one
+1-seed run after another, every run of PLAN (Table 2, the ablations, one dm_control run; 5 seeds each) whose
+seed is not yet stored under results/, until the time limit; the same command on the warm machine goes on.
 Back here, store the small CSV/JSONL files in the repo:
   python experiments/paper.py collect --src=/path/to/fetched/files
 
@@ -118,6 +121,44 @@ def configs_from_flags():
   return configs
 
 
+# The runs Table 2 and the ablations need, in the order `queue` trains them: (task, variant, backend).
+# Cheapest first within each group (action repeat 8, then 4, then 2: agent steps per 100k env steps).
+PLAN = (
+    [(t, 'ccem', 'mjx') for t in ('cartpole-swingup', 'reacher-easy', 'cheetah-run', 'ball_in_cup-catch',
+                                  'finger-spin', 'walker-walk')]
+    + [(t, v, 'mjx') for t in ('cartpole-swingup', 'cheetah-run')
+       for v in ('tdmpc', 'non_contrastive', 'non_ccem')]
+    + [('cartpole-swingup', 'ccem', 'dmc')])
+PLAN_SEEDS = 5
+
+
+def seeds_done(results: str, task: str, variant: str, backend: str, env_steps: int) -> set[int]:
+  """Seeds whose evaluation at `env_steps` is stored in results/<task>/<variant>[-<backend>]/eval.csv."""
+  path = os.path.join(results, task, variant + ('' if backend == 'mjx' else f'-{backend}'), 'eval.csv')
+  if not os.path.exists(path):
+    return set()
+  with open(path, newline='') as f:
+    return {int(r['seed']) for r in csv.DictReader(f) if int(r['env_step']) == env_steps}
+
+
+def queue(results: str, env_steps: int, plan=PLAN, num_seeds: int = PLAN_SEEDS):
+  """(task, variant, backend, seed) of every planned 1-seed run not yet stored in `results`, in plan order."""
+  return [(task, variant, backend, seed) for task, variant, backend in plan
+          for seed in range(num_seeds)
+          if seed not in seeds_done(results, task, variant, backend, env_steps)]
+
+
+def queue_configs(overrides: dict, env_steps: int, results: str = os.path.join(ROOT, 'results')):
+  """(config, run name) of each queued run; `overrides` (--set) apply to the mjx runs."""
+  configs = []
+  for task, variant, backend, seed in queue(results, env_steps):
+    extra = overrides if backend == 'mjx' else {k: v for k, v in overrides.items() if k != 'physics'}
+    config = config_lib.Config.from_variant(variant, task=task, backend=backend, num_seeds=1, seed=seed,
+                                            env_steps=env_steps, **extra)
+    configs.append((config, run_name(task, variant, backend, seed, 1)))
+  return configs
+
+
 def merge_eval(src: str, dest: str) -> None:
   """Adds the rows of `src` to the eval.csv `dest`; rows of a seed that `src` holds are replaced."""
   with open(src, newline='') as f:
@@ -156,17 +197,23 @@ def collect(src: str, results: str = os.path.join(ROOT, 'results')) -> None:
 
 
 def main(argv):
-  if len(argv) != 2 or argv[1] not in ('run', 'collect'):
-    sys.exit('error: invalid mode: allowed `paper.py run ...` or `paper.py collect --src=...`')
-  if argv[1] == 'run':
+  if len(argv) != 2 or argv[1] not in ('run', 'queue', 'collect'):
+    sys.exit('error: invalid mode: allowed `paper.py run ...`, `paper.py queue ...` or '
+             '`paper.py collect --src=...`')
+  if argv[1] in ('run', 'queue'):
     if _VARIANT.value not in config_lib.VARIANTS:
       sys.exit(f'error: invalid variant={_VARIANT.value!r}: allowed {", ".join(config_lib.VARIANTS)}')
     if not _OUT.value:
       sys.exit('error: invalid out=None: allowed a folder')
     try:
-      configs = configs_from_flags()
+      if argv[1] == 'run':
+        configs = configs_from_flags()
+      else:
+        configs = queue_configs(dict(config_lib.parse_override(t) for t in _SET.value), _ENV_STEPS.value)
     except ValueError as e:
       sys.exit(f'error: {e}')
+    print(f'{len(configs)} run(s) to go: {", ".join(name for _, name in configs[:6])}'
+          + (', ...' if len(configs) > 6 else ''), flush=True)
     if not flags.FLAGS['verbosity'].present:  # orbax logs every checkpoint step at INFO
       logging.set_verbosity(logging.WARNING)
     if not os.environ.get('JAX_COMPILATION_CACHE_DIR'):  # later seeds and resumed calls skip compiling

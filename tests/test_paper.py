@@ -113,3 +113,31 @@ def test_a_later_seed_is_not_started_without_min_start_s_left(tmp_path, monkeypa
             min_start_s=100, update_s=None)
   assert [c[0] for c in fake.calls] == ['cartpole-swingup__ccem__s0-0']  # the first run always starts
   assert 'cartpole-swingup__ccem__s1-1: not started' in capsys.readouterr().out
+
+
+def test_queue_lists_the_planned_seeds_not_yet_stored_in_plan_order(tmp_path):
+  results = tmp_path / 'results'
+  (results / 'cartpole-swingup' / 'ccem').mkdir(parents=True)
+  # Seeds 0 and 1 reached 100k; seed 2 stopped at 20k (a run cut short), so it is still to run.
+  _eval(results / 'cartpole-swingup' / 'ccem' / 'eval.csv',
+        [(100_000, 0, 700.0, 1.0), (100_000, 1, 600.0, 1.0), (20_000, 2, 90.0, 1.0)])
+  plan = [('cartpole-swingup', 'ccem', 'mjx'), ('cheetah-run', 'ccem', 'mjx'),
+          ('cartpole-swingup', 'ccem', 'dmc')]
+  todo = paper.queue(str(results), 100_000, plan=plan, num_seeds=3)
+  assert todo == [('cartpole-swingup', 'ccem', 'mjx', 2)] + [('cheetah-run', 'ccem', 'mjx', s) for s in range(3)] + [
+      ('cartpole-swingup', 'ccem', 'dmc', s) for s in range(3)]
+
+
+def test_queue_configs_are_one_seed_runs_named_as_collect_reads_them(tmp_path):
+  configs = paper.queue_configs({'physics': 'host'}, 100_000, results=str(tmp_path))
+  assert len(configs) == len(paper.PLAN) * paper.PLAN_SEEDS
+  config, name = configs[0]
+  assert (config.task, config.seed, config.num_seeds, config.physics) == ('cartpole-swingup', 0, 1, 'host')
+  assert name == 'cartpole-swingup__ccem__s0-0'
+  config, name = configs[-1]  # the dm_control run: physics is the mjx backend's option, not applied
+  assert (config.backend, config.physics, name) == ('dmc', 'mjx', 'cartpole-swingup__ccem-dmc__s4-4')
+  # Variants map onto the config as the CLI's flags do.
+  by_name = {n: c for c, n in configs}
+  assert by_name['cheetah-run__tdmpc__s0-0'].planner == 'tdmpc'
+  assert not by_name['cheetah-run__tdmpc__s0-0'].contrastive
+  assert not by_name['cheetah-run__non_contrastive__s0-0'].contrastive
