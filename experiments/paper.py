@@ -12,7 +12,9 @@ Back here, store the small CSV/JSONL files in the repo:
   python experiments/paper.py collect --src=/path/to/fetched/files
 
 Variants are ccem_jax.config.VARIANTS (ccem, non_contrastive, non_ccem, tdmpc); 5 seeds, 100k env steps,
-pixels, unless flags say otherwise. Files land in results/<task>/<variant>[-<backend>]/.
+pixels, unless flags say otherwise. Files land in results/<task>/<variant>[-<backend>][.<label>]/; a --set
+that changes the results (anything but physics and seed_update) needs a --label, so that such runs never
+mix with the paper's variants.
 
 The seeds of one (task, variant) may be split over calls or sessions: seed i of an N-seed run gives exactly
 the numbers of a 1-seed run with seed i (tests/test_train.py), so `--seed=0 --num_seeds=2` now and
@@ -25,6 +27,7 @@ metrics_s<first>-<last>.jsonl.
 import csv
 import glob
 import os
+import re
 import shutil
 import sys
 import time
@@ -52,6 +55,8 @@ _UPDATE_MS = flags.DEFINE_float('update_ms', None, 'Estimate of one update of on
                                  'benchmark.py --parts=update): lets a call start the period that ends the '
                                  'seed phase (its updates counted at this cost) instead of leaving it to '
                                  'the next call.')
+_LABEL = flags.DEFINE_string('label', '', 'Names a run whose --set fields change its results (any but '
+                             'physics, seed_update): stored as results/<task>/<variant>.<label>/.')
 _SPLIT = flags.DEFINE_bool('split_seeds', False, 'Train the seeds as 1-seed runs one after another (each '
                             'its own run folder and files, resumed separately), instead of one vmapped run.')
 _MIN_START = flags.DEFINE_float('min_start_s', 150, 'With --split_seeds: start no further seed with less '
@@ -61,10 +66,31 @@ _WORKROOT = flags.DEFINE_string('workroot', '/tmp', 'Run folders live here (<wor
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 
-def run_name(task: str, variant: str, backend: str, seed: int, num_seeds: int) -> str:
-  """<task>__<variant>[-<backend>]__s<first seed>-<last seed>: the file-name prefix `collect` parses."""
-  return (f'{task}__{variant}' + ('' if backend == 'mjx' else f'-{backend}')
-          + f'__s{seed}-{seed + num_seeds - 1}')
+# --set fields that leave a run's numbers those of the paper's setting: `seed_update` changes no number
+# (tested); `physics=host` is dm_control's own physics (tested bit for bit) in place of MJX's. Any other
+# field needs --label, so that such runs are stored apart from the paper's variants.
+NEUTRAL_FIELDS = ('physics', 'seed_update')
+
+
+def check_label(overrides: dict, label: str) -> None:
+  """Raises ValueError for --set fields that change the results of a run without a --label."""
+  if label and not re.fullmatch(r'[A-Za-z0-9_]+', label):
+    raise ValueError(f'invalid label={label!r}: allowed letters, digits and _')
+  changed = sorted(set(overrides) - set(NEUTRAL_FIELDS))
+  if changed and not label:
+    raise ValueError(f'invalid set={",".join(changed)} without --label: these change the results; allowed '
+                     f'without a label: {", ".join(NEUTRAL_FIELDS)} (e.g. --label=bf16 stores the run '
+                     'as <variant>.bf16)')
+
+
+def variant_dir(variant: str, backend: str, label: str = '') -> str:
+  """<variant>[-<backend>][.<label>]: the folder under results/<task>/ and the run name's middle part."""
+  return variant + ('' if backend == 'mjx' else f'-{backend}') + (f'.{label}' if label else '')
+
+
+def run_name(task: str, variant: str, backend: str, seed: int, num_seeds: int, label: str = '') -> str:
+  """<task>__<variant dir>__s<first seed>-<last seed>: the file-name prefix `collect` parses."""
+  return f'{task}__{variant_dir(variant, backend, label)}__s{seed}-{seed + num_seeds - 1}'
 
 
 def finished(workdir: str, chunks: int) -> bool:
@@ -117,7 +143,8 @@ def configs_from_flags():
     config = config_lib.Config.from_variant(_VARIANT.value, task=_TASK.value, backend=_BACKEND.value,
                                             num_seeds=num_seeds, seed=seed, env_steps=_ENV_STEPS.value,
                                             **overrides)
-    configs.append((config, run_name(config.task, _VARIANT.value, config.backend, seed, num_seeds)))
+    configs.append((config, run_name(config.task, _VARIANT.value, config.backend, seed, num_seeds,
+                                     _LABEL.value)))
   return configs
 
 
@@ -132,30 +159,32 @@ PLAN = (
 PLAN_SEEDS = 5
 
 
-def seeds_done(results: str, task: str, variant: str, backend: str, env_steps: int) -> set[int]:
-  """Seeds whose evaluation at `env_steps` is stored in results/<task>/<variant>[-<backend>]/eval.csv."""
-  path = os.path.join(results, task, variant + ('' if backend == 'mjx' else f'-{backend}'), 'eval.csv')
+def seeds_done(results: str, task: str, variant: str, backend: str, env_steps: int,
+               label: str = '') -> set[int]:
+  """Seeds whose evaluation at `env_steps` is stored in results/<task>/<variant dir>/eval.csv."""
+  path = os.path.join(results, task, variant_dir(variant, backend, label), 'eval.csv')
   if not os.path.exists(path):
     return set()
   with open(path, newline='') as f:
     return {int(r['seed']) for r in csv.DictReader(f) if int(r['env_step']) == env_steps}
 
 
-def queue(results: str, env_steps: int, plan=PLAN, num_seeds: int = PLAN_SEEDS):
+def queue(results: str, env_steps: int, plan=PLAN, num_seeds: int = PLAN_SEEDS, label: str = ''):
   """(task, variant, backend, seed) of every planned 1-seed run not yet stored in `results`, in plan order."""
   return [(task, variant, backend, seed) for task, variant, backend in plan
           for seed in range(num_seeds)
-          if seed not in seeds_done(results, task, variant, backend, env_steps)]
+          if seed not in seeds_done(results, task, variant, backend, env_steps, label)]
 
 
-def queue_configs(overrides: dict, env_steps: int, results: str = os.path.join(ROOT, 'results')):
+def queue_configs(overrides: dict, env_steps: int, results: str = os.path.join(ROOT, 'results'),
+                  label: str = ''):
   """(config, run name) of each queued run; `overrides` (--set) apply to the mjx runs."""
   configs = []
-  for task, variant, backend, seed in queue(results, env_steps):
+  for task, variant, backend, seed in queue(results, env_steps, label=label):
     extra = overrides if backend == 'mjx' else {k: v for k, v in overrides.items() if k != 'physics'}
     config = config_lib.Config.from_variant(variant, task=task, backend=backend, num_seeds=1, seed=seed,
                                             env_steps=env_steps, **extra)
-    configs.append((config, run_name(task, variant, backend, seed, 1)))
+    configs.append((config, run_name(task, variant, backend, seed, 1, label)))
   return configs
 
 
@@ -206,10 +235,12 @@ def main(argv):
     if not _OUT.value:
       sys.exit('error: invalid out=None: allowed a folder')
     try:
+      overrides = dict(config_lib.parse_override(t) for t in _SET.value)
+      check_label(overrides, _LABEL.value)
       if argv[1] == 'run':
         configs = configs_from_flags()
       else:
-        configs = queue_configs(dict(config_lib.parse_override(t) for t in _SET.value), _ENV_STEPS.value)
+        configs = queue_configs(overrides, _ENV_STEPS.value, label=_LABEL.value)
     except ValueError as e:
       sys.exit(f'error: {e}')
     print(f'{len(configs)} run(s) to go: {", ".join(name for _, name in configs[:6])}'

@@ -141,3 +141,25 @@ def test_queue_configs_are_one_seed_runs_named_as_collect_reads_them(tmp_path):
   assert by_name['cheetah-run__tdmpc__s0-0'].planner == 'tdmpc'
   assert not by_name['cheetah-run__tdmpc__s0-0'].contrastive
   assert not by_name['cheetah-run__non_contrastive__s0-0'].contrastive
+
+
+def test_a_set_that_changes_results_needs_a_label_which_names_the_run():
+  paper.check_label({'physics': 'host', 'seed_update': 'map'}, '')  # the paper's numbers either way
+  with pytest.raises(ValueError, match='invalid set=encoder_dtype without --label'):
+    paper.check_label({'physics': 'host', 'encoder_dtype': 'bfloat16'}, '')
+  paper.check_label({'encoder_dtype': 'bfloat16'}, 'bf16')
+  with pytest.raises(ValueError, match="invalid label='bf/16'"):
+    paper.check_label({}, 'bf/16')
+  assert paper.run_name('cartpole-swingup', 'ccem', 'mjx', 0, 2, 'bf16') == 'cartpole-swingup__ccem.bf16__s0-1'
+  assert paper.run_name('cartpole-swingup', 'ccem', 'dmc', 0, 1, 'x') == 'cartpole-swingup__ccem-dmc.x__s0-0'
+
+
+def test_paper_cli_rejects_an_unlabelled_result_changing_set_before_any_work(tmp_path):
+  import subprocess
+  out = tmp_path / 'out'
+  proc = subprocess.run([sys.executable, os.path.join(os.path.dirname(paper.__file__), 'paper.py'), 'run',
+                         f'--out={out}', f'--workroot={tmp_path}', '--set=encoder_dtype=bfloat16'],
+                        capture_output=True, text=True, timeout=120)
+  assert proc.returncode != 0
+  assert proc.stderr.strip().splitlines()[-1].startswith('error: invalid set=encoder_dtype without --label')
+  assert os.listdir(tmp_path) == []
