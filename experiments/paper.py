@@ -8,6 +8,8 @@ A run that does not fit one command stops at its last checkpoint before --time_l
 Or let the repo say what is next: `paper.py queue --out=$OUT [--set=physics=host --update_ms=20]` trains, one
 1-seed run after another, every run of PLAN (Table 2, the ablations, one dm_control run; 5 seeds each) whose
 seed is not yet stored under results/, until the time limit; the same command on the warm machine goes on.
+`--workers=2 --worker=0|1` splits the queue between two processes sharing one GPU (each needs
+XLA_PYTHON_CLIENT_MEM_FRACTION below 0.5).
 Back here, store the small CSV/JSONL files in the repo:
   python experiments/paper.py collect --src=/path/to/fetched/files
 
@@ -57,6 +59,9 @@ _UPDATE_MS = flags.DEFINE_float('update_ms', None, 'Estimate of one update of on
                                  'the next call.')
 _LABEL = flags.DEFINE_string('label', '', 'Names a run whose --set fields change its results (any but '
                              'physics, seed_update): stored as results/<task>/<variant>.<label>/.')
+_WORKERS = flags.DEFINE_integer('workers', 1, 'queue: processes sharing the queue (e.g. on one GPU); '
+                                 'this one trains every workers-th queued run from --worker on.')
+_WORKER = flags.DEFINE_integer('worker', 0, 'queue: this process\'s index, 0 .. workers - 1.')
 _SPLIT = flags.DEFINE_bool('split_seeds', False, 'Train the seeds as 1-seed runs one after another (each '
                             'its own run folder and files, resumed separately), instead of one vmapped run.')
 _MIN_START = flags.DEFINE_float('min_start_s', 150, 'With --split_seeds: start no further seed with less '
@@ -177,10 +182,11 @@ def queue(results: str, env_steps: int, plan=PLAN, num_seeds: int = PLAN_SEEDS, 
 
 
 def queue_configs(overrides: dict, env_steps: int, results: str = os.path.join(ROOT, 'results'),
-                  label: str = ''):
-  """(config, run name) of each queued run; `overrides` (--set) apply to the mjx runs."""
+                  label: str = '', worker: int = 0, workers: int = 1):
+  """(config, run name) of each queued run, or of every `workers`-th from `worker` on (for processes
+  sharing one GPU); `overrides` (--set) apply to the mjx runs."""
   configs = []
-  for task, variant, backend, seed in queue(results, env_steps, label=label):
+  for task, variant, backend, seed in queue(results, env_steps, label=label)[worker::workers]:
     extra = overrides if backend == 'mjx' else {k: v for k, v in overrides.items() if k != 'physics'}
     config = config_lib.Config.from_variant(variant, task=task, backend=backend, num_seeds=1, seed=seed,
                                             env_steps=env_steps, **extra)
@@ -240,7 +246,10 @@ def main(argv):
       if argv[1] == 'run':
         configs = configs_from_flags()
       else:
-        configs = queue_configs(overrides, _ENV_STEPS.value, label=_LABEL.value)
+        if not 0 <= _WORKER.value < _WORKERS.value:
+          raise ValueError(f'invalid worker={_WORKER.value}: allowed 0 .. workers - 1 = {_WORKERS.value - 1}')
+        configs = queue_configs(overrides, _ENV_STEPS.value, label=_LABEL.value, worker=_WORKER.value,
+                                workers=_WORKERS.value)
     except ValueError as e:
       sys.exit(f'error: {e}')
     print(f'{len(configs)} run(s) to go: {", ".join(name for _, name in configs[:6])}'

@@ -163,3 +163,11 @@ def test_paper_cli_rejects_an_unlabelled_result_changing_set_before_any_work(tmp
   assert proc.returncode != 0
   assert proc.stderr.strip().splitlines()[-1].startswith('error: invalid set=encoder_dtype without --label')
   assert os.listdir(tmp_path) == []
+
+
+def test_queue_workers_split_the_runs_between_them(tmp_path):
+  every = [n for _, n in paper.queue_configs({}, 100_000, results=str(tmp_path))]
+  parts = [[n for _, n in paper.queue_configs({}, 100_000, results=str(tmp_path), worker=w, workers=3)]
+           for w in range(3)]
+  assert sorted(sum(parts, [])) == sorted(every)
+  assert parts[0][:2] == every[0:4:3]
