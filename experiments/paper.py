@@ -5,9 +5,10 @@ On the GPU machine (outputs under $OUT):
       --variant=ccem --out=$OUT
 A run that does not fit one command stops at its last checkpoint before --time_limit_s; the same command again
 (on the still-warm machine, whose /tmp and compilation cache survive) resumes it.
-Or let the repo say what is next: `paper.py queue --out=$OUT [--set=physics=host --update_ms=20]` trains, one
-1-seed run after another, every run of PLAN (Table 2, the ablations, one dm_control run; 5 seeds each) whose
-seed is not yet stored under results/, until the time limit; the same command on the warm machine goes on.
+Or let the repo say what is next: `paper.py queue --out=$OUT --update_ms=20` trains, one 1-seed run after
+another, every run of PLAN (Table 2, the ablations, one dm_control run; 5 seeds each) whose seed is not yet
+stored under results/, until the time limit, with physics=host unless --set says otherwise; the same command
+on the warm machine goes on.
 `--workers=2 --worker=0|1` splits the queue between two processes sharing one GPU (each needs
 XLA_PYTHON_CLIENT_MEM_FRACTION below 0.5).
 Back here, store the small CSV/JSONL files in the repo:
@@ -23,11 +24,13 @@ the numbers of a 1-seed run with seed i (tests/test_train.py), so `--seed=0 --nu
 `--seed=2 --num_seeds=3` later make the 5-seed run. `--split_seeds` trains the seeds of one call as 1-seed runs
 one after another: a machine lost mid-call then loses one seed's run, not all of them, and each run fits
 one command more easily. `collect` merges the seeds of such runs into one
-eval.csv (a seed collected again replaces its earlier rows) and keeps each run's metrics as
-metrics_s<first>-<last>.jsonl.
+eval.csv (a seed collected again replaces its earlier rows) and keeps each run's metrics and config (with the
+device it ran on) as metrics_s<first>-<last>.jsonl and config_s<first>-<last>.json.
 """
 import csv
+import dataclasses
 import glob
+import json
 import os
 import re
 import shutil
@@ -98,6 +101,11 @@ def run_name(task: str, variant: str, backend: str, seed: int, num_seeds: int, l
   return f'{task}__{variant_dir(variant, backend, label)}__s{seed}-{seed + num_seeds - 1}'
 
 
+def _device_kind() -> str:
+  import jax
+  return jax.devices()[0].device_kind
+
+
 def finished(workdir: str, chunks: int) -> bool:
   """Whether the run in `workdir` has checkpointed all its `chunks` evaluation periods."""
   if not os.path.isdir(workdir):
@@ -134,6 +142,8 @@ def run(configs, out: str, workroot: str, time_limit_s: float, min_start_s: floa
       for part in ('eval.csv', 'metrics.jsonl'):
         if os.path.exists(os.path.join(workdir, part)):
           shutil.copy(os.path.join(workdir, part), os.path.join(out, f'{name}__{part}'))
+      with open(os.path.join(out, f'{name}__config.json'), 'w') as f:  # how the run was made
+        json.dump(dict(dataclasses.asdict(config), device=_device_kind()), f, indent=1)
     if not finished(workdir, chunks):  # stopped at the time limit
       return
 
@@ -162,6 +172,9 @@ PLAN = (
        for v in ('tdmpc', 'non_contrastive', 'non_ccem')]
     + [('cartpole-swingup', 'ccem', 'dmc')])
 PLAN_SEEDS = 5
+# The queue's physics unless --set says otherwise: dm_control's own (envs/host.py), 2.6-6x faster plan + env
+# step for 1-5 envs on an H100 than MJX's (BUILD_NOTES.md), so every queued cell is made the same way.
+QUEUE_PHYSICS = 'host'
 
 
 def seeds_done(results: str, task: str, variant: str, backend: str, env_steps: int,
@@ -186,6 +199,7 @@ def queue_configs(overrides: dict, env_steps: int, results: str = os.path.join(R
   """(config, run name) of each queued run, or of every `workers`-th from `worker` on (for processes
   sharing one GPU); `overrides` (--set) apply to the mjx runs."""
   configs = []
+  overrides = {'physics': QUEUE_PHYSICS, **overrides}
   for task, variant, backend, seed in queue(results, env_steps, label=label)[worker::workers]:
     extra = overrides if backend == 'mjx' else {k: v for k, v in overrides.items() if k != 'physics'}
     config = config_lib.Config.from_variant(variant, task=task, backend=backend, num_seeds=1, seed=seed,

@@ -1,5 +1,6 @@
 """experiments/paper.py: run names, and collecting runs that split a task's seeds over several calls."""
 import csv
+import json
 import os
 import sys
 
@@ -102,6 +103,9 @@ def test_split_seed_runs_go_one_after_another_resume_and_skip_finished(tmp_path,
   # Seed 0 is finished and skipped; seed 1 resumes.
   assert [c[0] for c in fake.calls[3:]] == ['cartpole-swingup__ccem__s1-1']
   assert [len(_read(os.path.join(out, f'cartpole-swingup__ccem__s{s}-{s}__eval.csv'))) for s in (0, 1)] == [3, 3]
+  with open(os.path.join(out, 'cartpole-swingup__ccem__s1-1__config.json')) as f:  # how it was made
+    made = json.load(f)
+  assert (made['seed'], made['num_seeds'], made['env_steps']) == (1, 1, 30_000) and made['device']
 
 
 def test_a_later_seed_is_not_started_without_min_start_s_left(tmp_path, monkeypatch, capsys):
@@ -129,7 +133,8 @@ def test_queue_lists_the_planned_seeds_not_yet_stored_in_plan_order(tmp_path):
 
 
 def test_queue_configs_are_one_seed_runs_named_as_collect_reads_them(tmp_path):
-  configs = paper.queue_configs({'physics': 'host'}, 100_000, results=str(tmp_path))
+  configs = paper.queue_configs({}, 100_000, results=str(tmp_path))  # physics=host unless --set says
+  assert paper.queue_configs({'physics': 'mjx'}, 100_000, results=str(tmp_path))[0][0].physics == 'mjx'
   assert len(configs) == len(paper.PLAN) * paper.PLAN_SEEDS
   config, name = configs[0]
   assert (config.task, config.seed, config.num_seeds, config.physics) == ('cartpole-swingup', 0, 1, 'host')
