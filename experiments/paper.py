@@ -9,8 +9,8 @@ Or let the repo say what is next: `paper.py queue --out=$OUT --update_ms=20` tra
 another, every run of PLAN (Table 2, the ablations, one dm_control run; 5 seeds each) whose seed is not yet
 stored under results/, until the time limit, with physics=host unless --set says otherwise; the same command
 on the warm machine goes on.
-`--workers=2 --worker=0|1` splits the queue between two processes sharing one GPU (each needs
-XLA_PYTHON_CLIENT_MEM_FRACTION below 0.5).
+`--workers=2 --worker=0|1` splits the queue between two processes sharing one GPU (each takes 0.9/workers
+of its memory unless XLA_PYTHON_CLIENT_MEM_FRACTION is set).
 Back here, store the small CSV/JSONL files in the repo:
   python experiments/paper.py collect --src=/path/to/fetched/files
 
@@ -270,6 +270,9 @@ def main(argv):
           + (', ...' if len(configs) > 6 else ''), flush=True)
     if not flags.FLAGS['verbosity'].present:  # orbax logs every checkpoint step at INFO
       logging.set_verbosity(logging.WARNING)
+    if _WORKERS.value > 1 and 'XLA_PYTHON_CLIENT_MEM_FRACTION' not in os.environ:
+      # JAX takes 75% of a GPU's memory by default: workers sharing one GPU split it (read at backend start).
+      os.environ['XLA_PYTHON_CLIENT_MEM_FRACTION'] = f'{0.9 / _WORKERS.value:.2f}'
     if not os.environ.get('JAX_COMPILATION_CACHE_DIR'):  # later seeds and resumed calls skip compiling
       import jax
       jax.config.update('jax_compilation_cache_dir', os.path.join(_WORKROOT.value, 'jax_cache'))
