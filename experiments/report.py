@@ -22,9 +22,9 @@ TASKS = ('finger-spin', 'cartpole-swingup', 'reacher-easy', 'cheetah-run', 'walk
 VARIANTS = ('ccem', 'non_contrastive', 'non_ccem', 'tdmpc', 'ccem-dmc')
 
 
-def paper_scores(steps: str = '100k') -> dict:
+def paper_scores(steps: str = '100k', results: str = RESULTS) -> dict:
   scores = {}
-  with open(os.path.join(RESULTS, 'paper_table2.csv')) as f:
+  with open(os.path.join(results, 'paper_table2.csv')) as f:
     rows = csv.reader(line for line in f if not line.startswith('#'))
     for step, task, method, mean, std in rows:
       if step == steps:
@@ -37,12 +37,27 @@ def ours_at(run: str, step: int = 100_000):
   steps, mean, std = read_curve(os.path.join(run, 'eval.csv'))
   i = int(np.searchsorted(steps, step)) if step in steps else len(steps) - 1
   with open(os.path.join(run, 'eval.csv')) as f:
-    seeds = {r['seed'] for r in csv.DictReader(f)}
+    seeds = {r['seed'] for r in csv.DictReader(f) if int(r['env_step']) == int(steps[i])}
   return int(steps[i]), float(mean[i]), float(std[i]), len(seeds)
 
 
-def main():
-  paper = paper_scores()
+def cell(run: str) -> str:
+  step, mean, std, n = ours_at(run)
+  note = '' if step == 100_000 else f' (at {step // 1000}k)'
+  return f'{mean:.0f} ± {std:.0f}, {n} seed{"s" if n > 1 else ""}{note}'
+
+
+def other_runs(task: str, results: str = RESULTS) -> list[str]:
+  """Run folders of `task` besides the paper's variants (e.g. `ccem.bf16` from `paper.py --label`)."""
+  folder = os.path.join(results, task)
+  if not os.path.isdir(folder):
+    return []
+  return [os.path.join(folder, d) for d in sorted(os.listdir(folder))
+          if d not in VARIANTS and os.path.exists(os.path.join(folder, d, 'eval.csv'))]
+
+
+def main(results: str = RESULTS):
+  paper = paper_scores(results=results)
   lines = ['# Table 2 at 100k environment steps: ours beside the paper', '',
            'Mean ± std over seeds of the evaluation return (10 episodes per seed). Paper columns from '
            'Table 2 of the paper (5 seeds). Std is over seeds (numpy, ddof=0); a cell names how many seeds '
@@ -54,21 +69,25 @@ def main():
     cells = [task] + [f'{paper[task, m][0]:.0f} ± {paper[task, m][1]:.0f}' for m in ('CCEM', 'TD-MPC')]
     runs = []
     for variant in VARIANTS:
-      run = os.path.join(RESULTS, task, variant)
+      run = os.path.join(results, task, variant)
       if not os.path.exists(os.path.join(run, 'eval.csv')):
         cells.append('not run')
         continue
       runs.append(run)
-      step, mean, std, n = ours_at(run)
-      note = '' if step == 100_000 else f' (at {step // 1000}k)'
-      cells.append(f'{mean:.0f} ± {std:.0f}, {n} seeds{note}')
+      cells.append(cell(run))
     lines.append('| ' + ' | '.join(cells) + ' |')
+    runs += other_runs(task, results)
     if runs:
       points = {f'paper {m} @100k': (100_000,) + paper[task, m] for m in ('CCEM', 'TD-MPC')}
-      plot_runs(runs, os.path.join(RESULTS, f'{task}.png'), title=task, points=points)
+      plot_runs(runs, os.path.join(results, f'{task}.png'), title=task, points=points)
+  others = [(task, run) for task in TASKS for run in other_runs(task, results)]
+  if others:
+    lines += ['', 'Other runs (settings outside the paper\'s, named by `paper.py --label`; see RUNS.md):', '',
+              '| task | run | ours |', '|---|---|---|']
+    lines += [f'| {task} | {os.path.basename(run)} | {cell(run)} |' for task, run in others]
   lines += ['', 'Learning curves: ' + ', '.join(
-      f'[{t}]({t}.png)' for t in TASKS if os.path.exists(os.path.join(RESULTS, f'{t}.png')))]
-  with open(os.path.join(RESULTS, 'table2.md'), 'w') as f:
+      f'[{t}]({t}.png)' for t in TASKS if os.path.exists(os.path.join(results, f'{t}.png')))]
+  with open(os.path.join(results, 'table2.md'), 'w') as f:
     f.write('\n'.join(lines) + '\n')
   print('\n'.join(lines))
 

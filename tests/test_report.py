@@ -1,0 +1,30 @@
+"""experiments/report.py: results/table2.md from stored runs, beside the paper's numbers."""
+import os
+import shutil
+import sys
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                'experiments'))
+import report  # pylint: disable=wrong-import-position
+
+
+def _eval(path, rows):
+  os.makedirs(os.path.dirname(path), exist_ok=True)
+  with open(path, 'w') as f:
+    f.write('env_step,seed,return,wall_time\n')
+    f.writelines(f'{s},{seed},{r},1.0\n' for s, seed, r in rows)
+
+
+def test_table_reports_mean_std_and_seeds_at_100k_and_lists_labelled_runs_apart(tmp_path):
+  shutil.copy(os.path.join(report.RESULTS, 'paper_table2.csv'), tmp_path / 'paper_table2.csv')
+  # Two seeds at 100k (700, 600); a third seed only reached 50k, so it is not counted at 100k.
+  _eval(str(tmp_path / 'cartpole-swingup' / 'ccem' / 'eval.csv'),
+        [(50_000, 0, 300), (50_000, 1, 200), (50_000, 2, 100), (100_000, 0, 700), (100_000, 1, 600)])
+  _eval(str(tmp_path / 'cartpole-swingup' / 'ccem.bf16' / 'eval.csv'), [(50_000, 0, 250)])
+  report.main(str(tmp_path))
+  table = (tmp_path / 'table2.md').read_text()
+  row = next(l for l in table.splitlines() if l.startswith('| cartpole-swingup |'))
+  assert row.split(' | ')[1:4] == ['753 ± 60', '747 ± 78', '650 ± 50, 2 seeds']
+  assert '| cheetah-run | 362 ± 37 | 274 ± 69 | not run |' in table
+  assert '| cartpole-swingup | ccem.bf16 | 250 ± 0, 1 seed (at 50k) |' in table
+  assert (tmp_path / 'cartpole-swingup.png').exists() and not (tmp_path / 'cheetah-run.png').exists()
