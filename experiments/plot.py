@@ -13,9 +13,15 @@ import numpy as np
 from absl import app
 from absl import flags
 
-_RUNS = flags.DEFINE_list('runs', None, 'Run folders (each with an eval.csv).')
-_OUT = flags.DEFINE_string('out', 'curves.png', 'Output PNG.')
-_TITLE = flags.DEFINE_string('title', None, 'Plot title (default: the runs).')
+
+
+def define_flags():
+  """The CLI's flags, defined only when run as a script: report.py imports this module beside others
+  (experiments/paper.py) that define flags of the same names."""
+  global _RUNS, _OUT, _TITLE  # pylint: disable=global-statement
+  _RUNS = flags.DEFINE_list('runs', None, 'Run folders (each with an eval.csv).')
+  _OUT = flags.DEFINE_string('out', 'curves.png', 'Output PNG.')
+  _TITLE = flags.DEFINE_string('title', None, 'Plot title (default: the runs).')
 
 
 def read_curve(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -63,4 +69,5 @@ def main(argv):
 
 
 if __name__ == '__main__':
+  define_flags()
   app.run(main)
