@@ -122,13 +122,16 @@ def run(configs, out: str, workroot: str, time_limit_s: float, min_start_s: floa
         update_s: float | None) -> None:
   """Trains each (config, run name) of `configs` in turn in <workroot>/<run name>, resuming what an
   earlier call left and skipping finished runs, and copies each run's files to `out`. Later runs wait
-  for the next call once one stops at the time limit, or when less than `min_start_s` is left."""
+  for the next call once one stops at the time limit, or when less than `min_start_s` is left. A run that
+  diverges is reported (<out>/<name>__diverged.txt, and a DIVERGED file in its folder that later calls
+  skip) and the next run goes on: it would diverge again from its last checkpoint."""
   from ccem_jax import train
   start = time.time()
   for i, (config, name) in enumerate(configs):
     workdir = os.path.join(workroot, name)
     chunks = config.env_steps // config.eval_every
-    done = finished(workdir, chunks)
+    diverged = os.path.join(workdir, 'DIVERGED')
+    done = finished(workdir, chunks) or os.path.exists(diverged)
     left = time_limit_s - (time.time() - start)
     if not done and i > 0 and left < min_start_s:
       print(f'{name}: not started, {left:.0f} s of the time limit left (min_start_s={min_start_s:g}); '
@@ -137,14 +140,20 @@ def run(configs, out: str, workroot: str, time_limit_s: float, min_start_s: floa
     try:
       if not done:
         train.train_and_evaluate(config, workdir, resume=True, time_limit_s=left, update_s=update_s)
+    except train.DivergenceError as e:
+      print(f'{name}: {e}', flush=True)
+      with open(diverged, 'w') as f:
+        f.write(f'{e}\n')
     finally:  # whatever was evaluated comes back, also from a run cut short
       os.makedirs(out, exist_ok=True)
       for part in ('eval.csv', 'metrics.jsonl'):
         if os.path.exists(os.path.join(workdir, part)):
           shutil.copy(os.path.join(workdir, part), os.path.join(out, f'{name}__{part}'))
+      if os.path.exists(diverged):
+        shutil.copy(diverged, os.path.join(out, f'{name}__diverged.txt'))
       with open(os.path.join(out, f'{name}__config.json'), 'w') as f:  # how the run was made
         json.dump(dict(dataclasses.asdict(config), device=_device_kind()), f, indent=1)
-    if not finished(workdir, chunks):  # stopped at the time limit
+    if not (finished(workdir, chunks) or os.path.exists(diverged)):  # stopped at the time limit
       return
 
 

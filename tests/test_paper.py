@@ -176,3 +176,24 @@ def test_queue_workers_split_the_runs_between_them(tmp_path):
            for w in range(3)]
   assert sorted(sum(parts, [])) == sorted(every)
   assert parts[0][:2] == every[0:4:3]
+
+
+def test_a_diverged_run_is_reported_and_skipped_and_the_queue_goes_on(tmp_path, monkeypatch):
+  from ccem_jax import train
+  fake = _FakeTraining(periods=3)
+
+  def train_or_diverge(config, workdir, **kw):
+    if config.seed == 0:
+      os.makedirs(workdir, exist_ok=True)
+      raise train.DivergenceError('non-finite loss for seed(s) [0] before env step 20000')
+    return fake.train(config, workdir, **kw)
+
+  monkeypatch.setattr(train, 'train_and_evaluate', train_or_diverge)
+  monkeypatch.setattr(paper, 'finished', fake.finished)
+  out, root = str(tmp_path / 'out'), str(tmp_path / 'runs')
+  paper.run(_split_configs([0, 1]), out, root, time_limit_s=500, min_start_s=100, update_s=None)
+  with open(os.path.join(out, 'cartpole-swingup__ccem__s0-0__diverged.txt')) as f:
+    assert 'non-finite loss' in f.read()
+  assert [c[0] for c in fake.calls] == ['cartpole-swingup__ccem__s1-1']  # seed 1 still ran
+  monkeypatch.setattr(train, 'train_and_evaluate', lambda *a, **k: pytest.fail('retrained'))
+  paper.run(_split_configs([0, 1]), out, root, time_limit_s=500, min_start_s=100, update_s=None)
