@@ -43,6 +43,7 @@ from absl import flags
 from absl import logging
 
 from ccem_jax import config as config_lib
+from ccem_jax.logger import EVAL_COLUMNS
 
 _TASK = flags.DEFINE_string('task', 'cartpole-swingup', 'Task.')
 _VARIANT = flags.DEFINE_string('variant', 'ccem', f'One of {", ".join(config_lib.VARIANTS)}.')
@@ -157,9 +158,8 @@ def run(configs, out: str, workroot: str, time_limit_s: float, min_start_s: floa
       return
 
 
-def configs_from_flags():
+def configs_from_flags(overrides: dict):
   """(config, run name) of the run, or with --split_seeds of each seed's 1-seed run."""
-  overrides = dict(config_lib.parse_override(t) for t in _SET.value)
   groups = ([(s, 1) for s in range(_SEED.value, _SEED.value + _SEEDS.value)] if _SPLIT.value
             else [(_SEED.value, _SEEDS.value)])
   configs = []
@@ -229,7 +229,7 @@ def merge_eval(src: str, dest: str) -> None:
   rows = sorted(old + new, key=lambda r: (int(r['env_step']), int(r['seed'])))
   tmp = dest + '.tmp'
   with open(tmp, 'w', newline='') as f:
-    writer = csv.DictWriter(f, fieldnames=list(new[0].keys()) if new else ['env_step', 'seed'])
+    writer = csv.DictWriter(f, fieldnames=EVAL_COLUMNS)
     writer.writeheader()
     writer.writerows(rows)
   os.replace(tmp, dest)
@@ -267,7 +267,7 @@ def main(argv):
       overrides = dict(config_lib.parse_override(t) for t in _SET.value)
       check_label(overrides, _LABEL.value)
       if argv[1] == 'run':
-        configs = configs_from_flags()
+        configs = configs_from_flags(overrides)
       else:
         if not 0 <= _WORKER.value < _WORKERS.value:
           raise ValueError(f'invalid worker={_WORKER.value}: allowed 0 .. workers - 1 = {_WORKERS.value - 1}')

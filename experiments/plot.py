@@ -14,7 +14,6 @@ from absl import app
 from absl import flags
 
 
-
 def define_flags():
   """The CLI's flags, defined only when run as a script: report.py imports this module beside others
   (experiments/paper.py) that define flags of the same names."""
