@@ -181,8 +181,8 @@ PLAN = (
        for v in ('tdmpc', 'non_contrastive', 'non_ccem')]
     + [('cartpole-swingup', 'ccem', 'dmc')])
 PLAN_SEEDS = 5
-# The queue's physics unless --set says otherwise: dm_control's own (envs/host.py), 2.6-6x faster plan + env
-# step for 1-5 envs on an H100 than MJX's (BUILD_NOTES.md), so every queued cell is made the same way.
+# The queue's physics unless --set says otherwise: dm_control's own (envs/host.py); plan + env step of 1-5
+# seeds 2.6-3.5x faster than with MJX's on an H100 (BUILD_NOTES.md); every queued cell is made the same way.
 QUEUE_PHYSICS = 'host'
 
 
