@@ -32,6 +32,7 @@ import numpy as np
 from ccem_jax.config import Config
 
 PRIORITY_EPS = 1e-6  # Added to |td| so no slice ever gets probability 0 (TD-MPC).
+PRIORITY_MAX = 1e4  # |td| is clamped here first, so one early TD spike cannot dominate sampling (TD-MPC).
 
 
 @flax.struct.dataclass
@@ -232,17 +233,18 @@ def make_replay(config: Config, obs_shape: tuple[int, ...], action_dim: int) -> 
 
   def update_priorities(state: ReplayState, indices: chex.Array, td_error: chex.Array
                         ) -> ReplayState:
-    """Stores p = |td| + 1e-6 at the sampled slice starts.
+    """Stores p = min(|td|, 1e4) + 1e-6 at the sampled slice starts.
 
     Args:
       state: the buffer.
       indices: (B,) int32 `Batch.indices`.
       td_error: (B,) float32 TD error of each slice (TD-MPC: the rho-weighted L1 TD error summed over
-        the horizon, clamped to 1e4 by the caller). A start drawn twice keeps one of its two values.
+        the horizon). A start drawn twice keeps one of its two values.
     """
     chex.assert_rank([indices, td_error], 1)
     chex.assert_equal_shape([indices, td_error])
-    priority = state.priority.reshape(-1).at[indices].set(jnp.abs(td_error) + PRIORITY_EPS)
+    priority = state.priority.reshape(-1).at[indices].set(
+        jnp.minimum(jnp.abs(td_error), PRIORITY_MAX) + PRIORITY_EPS)
     return state.replace(priority=priority.reshape(state.priority.shape))
 
   return Replay(init=init, add=add, sample=sample, update_priorities=update_priorities,

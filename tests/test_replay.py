@@ -86,7 +86,7 @@ def test_sizes_and_bytes():
   assert make_replay(big, (84, 84, 9), 1).bytes_per_step == 21168 + 4 + 4 + 4
   assert make_replay(big, (84, 84, 9), 6).bytes_per_step == 21168 + 24 + 4 + 4
   assert make_replay(Config(obs='state'), (5,), 1).bytes_per_step == 20 + 4 + 4 + 4
-  # Capacity: buffer_capacity 100k capped by the run's 100k / 8 = 12500 agent steps = 100 episodes.
+  # Capacity: buffer_capacity 1M capped by the run's 100k / 8 = 12500 agent steps = 100 episodes.
   assert make_replay(big, (84, 84, 9), 1).num_episodes == 100
   # Rounded down to whole episodes: 1000 // 125 = 8.
   assert make_replay(Config(buffer_capacity=1000), (84, 84, 9), 1).num_episodes == 8
@@ -209,6 +209,10 @@ def test_prioritised_sampling_frequency_weights_and_max_priority():
   # The next episode to complete gets the max priority stored: 31 + 1e-6, at its starts only.
   rstate = make_writer(replay, T, first_step=2 * T)(rstate, SEEDS)
   np.testing.assert_allclose(rstate.priority[:, 2, :T - H + 1], 31.0 + 1e-6)
+
+  # A TD spike is stored clamped at 1e4 (TD-MPC), and so is the max priority new episodes inherit.
+  spike = jax.jit(jax.vmap(replay.update_priorities))(rstate, indices, jnp.full((3, 2), -3e7))
+  np.testing.assert_allclose(spike.priority[:, 1, 1], 1e4 + 1e-6)
 
 
 def test_vmap_equals_separate_replays_and_no_retrace():
