@@ -13,8 +13,9 @@ Seeds: plan, env step and replay are vmapped over the seed axis; the update is v
 seed (`seed_update='map'`, the default on GPU): a convolution vmapped over per-seed weights becomes one grouped
 convolution, which on an H100 made 5 seeds' pixel updates 7.5x slower than running them one by one.
 
-Schedule (TD-MPC): uniform random actions for the first `seed_steps` agent steps; at the first episode that
-starts after them, `seed_steps` updates at once; from then on one update per agent step.
+Schedule (TD-MPC's counts): uniform random actions for the first `seed_steps` agent steps; at the start of the
+first episode after them, `seed_steps` updates at once (TD-MPC runs them after that episode, BUILD_NOTES.md);
+from then on one update per agent step.
 """
 from __future__ import annotations
 
@@ -377,10 +378,10 @@ class _DmcRunner:
   def evaluate(self, params, keys, step: int) -> np.ndarray:
     config = self.config
     num_seeds, n = config.num_seeds, config.eval_episodes
-    keys = np.asarray(jax.vmap(lambda k: jax.random.split(k, n + 1))(keys))  # (S, n+1, 2)
+    keys = np.asarray(jax.vmap(lambda k: jax.random.split(k, 2 * n))(keys))  # (S, 2n, 2)
     env_states = [env.reset(k) for env, k in zip(self.eval_envs, keys[:, :n].reshape(-1, 2))]
     pstate = self._eval_init(jnp.arange(num_seeds * n), step)
-    key_plan = jnp.asarray(np.repeat(keys[:, n], n, axis=0))
+    key_plan = jnp.asarray(keys[:, n:].reshape(-1, 2))  # one planner key per episode, as on MJX
     rep = jax.tree.map(lambda x: jnp.repeat(x, n, axis=0), params)
     returns = np.zeros(num_seeds * n)
     for _ in range(self.steps_per_episode):

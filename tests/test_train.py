@@ -294,3 +294,22 @@ def test_divergence_stops_with_message_and_keeps_last_good_checkpoint(tmp_path, 
     train.train_and_evaluate(Config(obs='state', **TINY), str(tmp_path))
   assert Checkpointer(str(tmp_path)).latest_step() == 1
   assert [row[0] for row in read_eval(tmp_path)] == [320]
+
+
+def test_dmc_evaluation_gives_every_episode_its_own_planner_key():
+  # Two seeds x 2 episodes: every plan call gets 4 distinct keys, and every episode starts from its own.
+  config = Config(**{**STATE, 'backend': 'dmc', 'num_seeds': 2})
+  trainer = train.make_train(config)
+  runner = train._DmcRunner(trainer)  # pylint: disable=protected-access
+  seen = []
+  plan = runner._eval_plan  # pylint: disable=protected-access
+  def recording_plan(params, pstate, obs, keys, step):
+    seen.append(np.asarray(jax.random.key_data(keys) if jnp.issubdtype(keys.dtype, jax.dtypes.prng_key)
+                           else keys))
+    return plan(params, pstate, obs, keys, step)
+  runner._eval_plan = recording_plan  # pylint: disable=protected-access
+  states = train.init_seeds(trainer)
+  returns = runner.evaluate(states.agent.params, train.eval_keys(config, 0), jnp.int32(0))
+  assert returns.shape == (2, config.eval_episodes) and len(seen) == config.agent_steps_per_episode
+  for keys in seen[:3]:
+    assert len({tuple(k.ravel()) for k in keys}) == keys.shape[0] == 2 * config.eval_episodes
