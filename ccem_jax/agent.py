@@ -6,13 +6,19 @@ the three learning rates of §V.B:
 
   model        encoder, dynamics, reward, q1, q2   lr (eta_m)           TOLD, Eq. 8
   policy       policy                              lr (eta_m)           Eq. 5 (own clip, as TD-MPC)
-  inverse      inverse                             inverse_lr (eta_i)   Eq. 9
-  contrastive  action_encoder, contrastive_w       contrastive_lr (eta_c)  Eq. 11
+  inverse      [encoder_inverse], inverse          inverse_lr (eta_i)   Eq. 9
+  contrastive  [encoder_contrastive], action_encoder, contrastive_w
+                                                   contrastive_lr (eta_c)  Eq. 11
 
 Each group clips its own gradient to a global norm of `grad_clip_norm`, as each of the authors'
-optimisers does. The encoder is moved by Eqs. 8, 9 and 11 but sits in the model group with one Adam;
-the gradients that Eqs. 9 and 11 send into it are scaled by inverse_lr / lr and contrastive_lr / lr
-(`_scale_grad`), which approximates their own step sizes (exact for plain SGD, not for Adam).
+optimisers does. The encoder is moved by Eqs. 8, 9 and 11. With `encoder_adam='per_loss'` (default) it is
+in each loss's group, as in the authors' code, where the model, inverse and contrastive optimisers all hold
+it: `jax.grad` differentiates a tree with two more handles on the encoder ('encoder_inverse' in the inverse
+group, 'encoder_contrastive' in the contrastive group; `with_encoder_copies`), each loss reads its own
+handle, and the three Adam steps on the encoder are summed. With 'shared' the encoder sits in the model
+group only, and the gradients Eqs. 9 and 11 send into it are scaled by inverse_lr / lr and
+contrastive_lr / lr (`_scale_grad`): exact for plain SGD, not for Adam, where the largest of the three
+gradients sets the step of all.
 """
 from __future__ import annotations
 
@@ -34,8 +40,10 @@ Params = Any
 
 _GROUPS = {'encoder': 'model', 'dynamics': 'model', 'reward': 'model', 'q1': 'model', 'q2': 'model',
            'policy': 'policy', 'inverse': 'inverse', 'action_encoder': 'contrastive',
-           'contrastive_w': 'contrastive'}
+           'contrastive_w': 'contrastive', 'encoder_inverse': 'inverse',
+           'encoder_contrastive': 'contrastive'}
 _TARGETS = ('encoder', 'q1', 'q2')
+_ENCODER_COPIES = ('encoder_inverse', 'encoder_contrastive')  # Eq. 9's and Eq. 11's handles.
 
 
 @flax.struct.dataclass
@@ -59,9 +67,30 @@ class TrainState:
   update_step: chex.Array
 
 
+class Latents(NamedTuple):
+  """The encodings of one batch, one per consumer, so each loss's gradient reaches its own handle.
+
+  z_obs:          (H+1, B, L) online h(aug o_0..H): the inputs of Eq. 9 (with gradient when it is on) and,
+                  without gradient, of Eqs. 3 and 4.
+  z_model:        (B, L) online h(aug o_0) that starts the latent rollout of Eq. 8.
+  z_contrastive:  (B, L) online h(aug o_0), the query side of Eq. 11.
+  z_target_tp1:   (H, B, L) target h(aug o_1..H), no gradient (Eqs. 7 and 11).
+  """
+  z_obs: chex.Array
+  z_model: chex.Array
+  z_contrastive: chex.Array
+  z_target_tp1: chex.Array
+
+
+def with_encoder_copies(params: Params) -> Params:
+  """`params` plus the handles of Eqs. 9 and 11 on the encoder (`encoder_adam='per_loss'`)."""
+  return {**params, **{name: params['encoder'] for name in _ENCODER_COPIES}}
+
+
 class Agent(NamedTuple):
   """init(key) -> TrainState; update(state, batch, key) -> (state, metrics) (jitted);
-  losses(params, state, batch, key) -> dict of every loss (pure, differentiable in params);
+  losses(params, state, batch, key) -> dict of every loss (pure, differentiable in params, with or without
+  `with_encoder_copies`; without, the encoder's gradient is the sum over the losses);
   update_encoder_map(states, batches, keys, groups=1): `update` of seeds stacked on axis 0 with only
   the encoder run seed after seed (jitted)."""
   init: Callable[[chex.PRNGKey], TrainState]
@@ -120,6 +149,8 @@ def make_agent(config: Config, nets: Networks) -> Agent:
   is the curiosity signal, so the 'tdmpc' variant is plain TD-MPC.
   """
   optimizer = make_optimizer(config)
+  per_loss = config.encoder_adam == 'per_loss'
+  grad_params = with_encoder_copies if per_loss else (lambda params: params)  # what jax.grad sees
   horizon_scale = 1.0 / config.horizon
   inverse_ratio = config.inverse_lr / config.lr
   contrastive_ratio = config.contrastive_lr / config.lr
@@ -131,7 +162,7 @@ def make_agent(config: Config, nets: Networks) -> Agent:
     return TrainState(
         params=params,
         target_params={name: params[name] for name in _TARGETS},
-        opt_state=optimizer.init(params),
+        opt_state=optimizer.init(grad_params(params)),
         max_extrinsic=jnp.asarray(config.max_extrinsic_init, jnp.float32),
         max_intrinsic=jnp.asarray(config.max_intrinsic_init, jnp.float32),
         env_step=jnp.zeros((), jnp.int32),
@@ -141,7 +172,7 @@ def make_agent(config: Config, nets: Networks) -> Agent:
     """Every loss of one batch, for params `params` (targets, maxima and clocks from `state`).
 
     Args:
-      params: the params pytree to differentiate.
+      params: the params pytree to differentiate, with or without `with_encoder_copies`.
       state: TrainState (its params are not used).
       batch: Batch, obs (H+1, B, *obs_shape), action (H, B, A), reward (H, B), weights (B,).
       key: key of the augmentation and of the policy noise.
@@ -153,8 +184,12 @@ def make_agent(config: Config, nets: Networks) -> Agent:
       objective); and td_error (B,) the lambda-weighted L1 TD error for replay priorities.
     """
     obs, keys = prepare(batch, key)
-    z_obs, z_target_tp1 = encodings(params['encoder'], state.target_params['encoder'], obs)
-    return latent_losses(params, state, batch, keys, z_obs, z_target_tp1)
+    return latent_losses(params, state, batch, keys,
+                         encodings(encoders(params), state.target_params['encoder'], obs))
+
+  def encoders(params: Params) -> dict:
+    """The encoder handles of `params`; a missing copy is the encoder itself."""
+    return {name: params.get(name, params['encoder']) for name in ('encoder',) + _ENCODER_COPIES}
 
   def prepare(batch: Batch, key: chex.PRNGKey) -> tuple[chex.Array, tuple[chex.PRNGKey, ...]]:
     """The augmented observations (H+1, B, ...) of `batch` (pixels only) and the two policy-noise keys."""
@@ -164,21 +199,35 @@ def make_agent(config: Config, nets: Networks) -> Agent:
       obs = augment(obs, key_aug, config.shift_pad)
     return obs, (key_target_pi, key_pi)
 
-  def encodings(encoder: Params, target_encoder: Params,
-                obs: chex.Array) -> tuple[chex.Array, chex.Array]:
-    """z_obs = h(aug o_0..H) (H+1, B, L), online; z_target_tp1 = h_target(aug o_1..H) (H, B, L), no grad.
+  def encodings(encoders: dict, target_encoder: Params, obs: chex.Array) -> Latents:
+    """The `Latents` of augmented observations `obs` (H+1, B, ...) under the handles `encoders`.
 
-    One augmentation draw per observation is shared by every consumer of it."""
+    One augmentation draw per observation is shared by every consumer of it. Encodings no loss
+    differentiates are computed without gradient, which skips their backward pass."""
     sg = jax.lax.stop_gradient
-    if config.use_intrinsic:  # Eq. 9 moves the encoder through every h(o_t).
-      z_obs = nets.encode(encoder, obs)
-    else:  # Only z_0 carries a gradient: the other H encodings skip the backward pass (same values).
-      z_obs = jnp.concatenate([nets.encode(encoder, obs[:1]), sg(nets.encode(encoder, obs[1:]))])
-    return z_obs, sg(nets.encode(target_encoder, obs[1:]))
+    encode = nets.encode
+    z_target_tp1 = sg(encode(target_encoder, obs[1:]))
+    if per_loss:  # Each loss's gradient through its own handle: o_0 is encoded once per loss.
+      z_model = encode(encoders['encoder'], obs[0])
+      if config.use_intrinsic:  # Eq. 9 moves its handle through every h(o_t).
+        z_obs = encode(encoders['encoder_inverse'], obs)
+      else:
+        z_obs = sg(jnp.concatenate([z_model[None], encode(encoders['encoder'], obs[1:])]))
+      z_contrastive = (encode(encoders['encoder_contrastive'], obs[0]) if config.contrastive
+                       else sg(z_model))
+      return Latents(z_obs, z_model, z_contrastive, z_target_tp1)
+    encoder = encoders['encoder']
+    if config.use_intrinsic:
+      z_obs = encode(encoder, obs)
+    else:
+      z_obs = jnp.concatenate([encode(encoder, obs[:1]), sg(encode(encoder, obs[1:]))])
+    return Latents(z_obs=_scale_grad(z_obs, inverse_ratio), z_model=z_obs[0],
+                   z_contrastive=_scale_grad(z_obs[0], contrastive_ratio), z_target_tp1=z_target_tp1)
 
   def latent_losses(params: Params, state: TrainState, batch: Batch, keys: tuple[chex.PRNGKey, ...],
-                    z_obs: chex.Array, z_target_tp1: chex.Array) -> dict:
+                    latents: Latents) -> dict:
     """`losses` from the encodings on: everything after the encoder (see `losses`)."""
+    z_obs, z_target_tp1 = latents.z_obs, latents.z_target_tp1
     horizon, batch_size = batch.action.shape[:2]
     chex.assert_shape(batch.reward, (horizon, batch_size))
     chex.assert_shape(batch.weights, (batch_size,))
@@ -210,7 +259,7 @@ def make_agent(config: Config, nets: Networks) -> Agent:
     def rollout_step(z, a):
       q1, q2 = nets.q(params, z, a)
       return nets.next(params, z, a), (z, q1, q2, nets.reward(params, z, a))
-    z_last, (z_roll, q1, q2, r_pred) = jax.lax.scan(rollout_step, z_obs[0], batch.action)
+    z_last, (z_roll, q1, q2, r_pred) = jax.lax.scan(rollout_step, latents.z_model, batch.action)
     z_rollout_tp1 = jnp.concatenate([z_roll[1:], z_last[None]], axis=0)  # (H, B, L)
 
     value = _vmap2(L.value_loss)(q1, q2, target)
@@ -239,8 +288,7 @@ def make_agent(config: Config, nets: Networks) -> Agent:
 
     out = {}
     if config.use_intrinsic:  # Eqs. 2 and 9, online latents of both observations, with gradient.
-      z_inv = _scale_grad(z_obs, inverse_ratio)
-      a_inv = nets.inverse(params, z_inv[:-1], z_inv[1:])
+      a_inv = nets.inverse(params, z_obs[:-1], z_obs[1:])
       inverse = _vmap2(lambda ap, a: L.inverse_loss(ap, a, config.inverse_reduction))(
           a_inv, batch.action)
       out['inverse_loss'] = jnp.mean(jax.vmap(L.inverse_objective, in_axes=1)(inverse))
@@ -250,7 +298,7 @@ def make_agent(config: Config, nets: Networks) -> Agent:
     if config.contrastive:  # Eq. 11 at t = 0 only.
       u_0 = nets.action_features(params, batch.action[0])
       out['contrastive_loss'] = L.temporal_infonce(
-          _scale_grad(z_obs[0], contrastive_ratio), u_0, params['contrastive_w'], z_target_tp1[0])
+          latents.z_contrastive, u_0, params['contrastive_w'], z_target_tp1[0])
       total = total + config.contrastive_coef * out['contrastive_loss']
     else:
       out['contrastive_loss'] = jnp.zeros(())
@@ -278,18 +326,24 @@ def make_agent(config: Config, nets: Networks) -> Agent:
       batch: Batch, time-major (see ccem_jax/replay.py).
       key: key of this update.
     Returns:
-      (new state, metrics): metrics as `losses` plus grad_norm (before clipping).
+      (new state, metrics): metrics as `losses` plus grad_norm (before clipping) and, with per-loss encoder
+      Adams, encoder_grad_norm_{model, inverse, contrastive} (each loss's gradient into the encoder).
     """
     def objective(params):
       out = losses(params, state, batch, key)
       return out['total'], out
 
-    grads, metrics = jax.grad(objective, has_aux=True)(state.params)
+    grads, metrics = jax.grad(objective, has_aux=True)(grad_params(state.params))
     return apply_gradients(state, grads, metrics)
 
   def apply_gradients(state: TrainState, grads: Params, metrics: dict) -> tuple[TrainState, dict]:
-    """The optimiser step on `grads`, then the EMA targets and the raised maxima of `metrics`."""
-    updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+    """The optimiser step on `grads` (of `grad_params`), then the EMA targets and the raised maxima of
+    `metrics`. With per-loss encoder Adams, the encoder moves by the sum of its three handles' steps."""
+    updates, opt_state = optimizer.update(grads, state.opt_state, grad_params(state.params))
+    if per_loss:
+      updates = dict(updates)
+      copies = [updates.pop(name) for name in _ENCODER_COPIES]
+      updates['encoder'] = jax.tree.map(lambda *u: sum(u), updates['encoder'], *copies)
     params = optax.apply_updates(state.params, updates)
 
     def ema(name, every):
@@ -302,6 +356,10 @@ def make_agent(config: Config, nets: Networks) -> Agent:
         'q2': ema('q2', config.target_q_every),
     }
     metrics = dict(metrics, grad_norm=optax.global_norm(grads))
+    if per_loss:  # Which loss drives the shared encoder, before each group's clip.
+      metrics.update({f'encoder_grad_norm_{loss}': optax.global_norm(grads[name]) for loss, name in
+                      (('model', 'encoder'), ('inverse', 'encoder_inverse'),
+                       ('contrastive', 'encoder_contrastive'))})
     state = state.replace(
         params=params, target_params=target_params, opt_state=opt_state,
         max_extrinsic=metrics['max_extrinsic'], max_intrinsic=metrics['max_intrinsic'],
@@ -322,12 +380,12 @@ def make_agent(config: Config, nets: Networks) -> Agent:
     obs, noise_keys = jax.vmap(prepare)(batches, keys)
 
     def objective(params):
-      z_obs, z_target_tp1 = map_in_groups(
-          lambda a: encodings(*a), (params['encoder'], states.target_params['encoder'], obs), groups)
-      out = jax.vmap(latent_losses)(params, states, batches, noise_keys, z_obs, z_target_tp1)
+      latents = map_in_groups(
+          lambda a: encodings(*a), (encoders(params), states.target_params['encoder'], obs), groups)
+      out = jax.vmap(latent_losses)(params, states, batches, noise_keys, latents)
       return jnp.sum(out['total']), out
 
-    grads, metrics = jax.grad(objective, has_aux=True)(states.params)
+    grads, metrics = jax.grad(objective, has_aux=True)(grad_params(states.params))
     return jax.vmap(apply_gradients)(states, grads, metrics)
 
   return Agent(init=jax.jit(init), update=jax.jit(update), losses=losses,

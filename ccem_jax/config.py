@@ -41,13 +41,15 @@ INVERSE_REDUCTIONS = ('sum', 'mean')
 CONSISTENCY_REDUCTIONS = ('mean', 'sum')
 ENCODER_DTYPES = ('float32', 'bfloat16')
 SEED_UPDATES = ('auto', 'map', 'encoder_map', 'vmap')
+ENCODER_ADAMS = ('per_loss', 'shared')
 
-# Named ablations of the paper (§V.E) as (planner, contrastive) pairs.
+# Named ablations of the paper (§V.E) as (planner, contrastive) pairs. The TD-MPC baseline also moves its
+# target encoder every 2 updates with the target Q, as TD-MPC's code does (CCEM's code: every update).
 VARIANTS: dict[str, dict[str, object]] = {
     'ccem': dict(planner='ccem', contrastive=True),
     'non_contrastive': dict(planner='ccem', contrastive=False),
     'non_ccem': dict(planner='tdmpc', contrastive=True),
-    'tdmpc': dict(planner='tdmpc', contrastive=False),
+    'tdmpc': dict(planner='tdmpc', contrastive=False, target_encoder_every=2),
 }
 
 
@@ -125,6 +127,10 @@ class Config:
   inverse_lr: float = 3e-4  # eta_i, inverse model.
   contrastive_lr: float = 1e-5  # eta_c, action encoder and W.
   grad_clip_norm: float = 10.0  # Global gradient-norm clip.
+  # How Eqs. 8, 9 and 11 move the encoder they share: 'per_loss' one Adam (and clip) per loss, at its own
+  # rate, as the authors' three optimisers; 'shared' one Adam at lr on the summed gradient, Eq. 9's and
+  # Eq. 11's parts scaled by their lr ratios (cheaper: o_0 is encoded once instead of three times).
+  encoder_adam: str = 'per_loss'
   batch_size: int = 256  # Sampled slices per update.
   tau: float = 0.01  # zeta, EMA coefficient of the targets.
   target_q_every: int = 2  # Update steps between target-Q EMA updates.
@@ -132,7 +138,7 @@ class Config:
   shift_pad: int = 4  # +-pixels of random-shift augmentation.
 
   # --- Replay (prioritised) ---
-  buffer_capacity: int = 100_000  # Stored agent steps (one frame each).
+  buffer_capacity: int = 1_000_000  # Max stored agent steps (one frame each); TD-MPC's max_buffer_size.
   per_alpha: float = 0.6  # Priority exponent.
   per_beta: float = 0.4  # Importance-weight exponent.
 
@@ -211,6 +217,8 @@ class Config:
     _require(self.seed_update in SEED_UPDATES, 'seed_update', self.seed_update, ', '.join(SEED_UPDATES))
     _require(self.encoder_dtype in ENCODER_DTYPES, 'encoder_dtype', self.encoder_dtype,
              ', '.join(ENCODER_DTYPES))
+    _require(self.encoder_adam in ENCODER_ADAMS, 'encoder_adam', self.encoder_adam,
+             ', '.join(ENCODER_ADAMS))
     _require(self.consistency_reduction in CONSISTENCY_REDUCTIONS, 'consistency_reduction',
              self.consistency_reduction, ', '.join(CONSISTENCY_REDUCTIONS))
     if self.intrinsic is not None:
@@ -235,6 +243,9 @@ class Config:
                self.action_repeat, 'None or an integer >= 1')
     _require(self.episode_length % self.repeat == 0, 'episode_length', self.episode_length,
              f'a multiple of the action repeat {self.repeat}')
+    _require(self.seed_steps >= self.agent_steps_per_episode, 'seed_steps', self.seed_steps,
+             f'>= one episode ({self.agent_steps_per_episode} agent steps): updates sample complete '
+             'episodes only')
     _require(self.eval_every % self.episode_length == 0, 'eval_every', self.eval_every,
              f'a multiple of episode_length ({self.episode_length})')
     _require(self.env_steps % self.eval_every == 0, 'env_steps', self.env_steps,

@@ -30,6 +30,7 @@ Params = Any
 
 _dense_init = nn.initializers.orthogonal(1.0)
 _conv_init = nn.initializers.orthogonal(jnp.sqrt(2.0))
+_LAYER_NORM_EPS = 1e-5  # PyTorch's default, which TD-MPC's and the authors' LayerNorms use (flax: 1e-6).
 
 
 class MLP(nn.Module):
@@ -49,7 +50,9 @@ class MLP(nn.Module):
 
 
 class PixelEncoder(nn.Module):
-  """x/255 - 0.5 -> 4 convs (k7 s2, k5 s2, k3 s2, k3 s2; ReLU) -> flatten -> linear latent_dim.
+  """x/255 -> 4 convs (k7 s2, k5 s2, k3 s2, k3 s2; ReLU) -> flatten -> linear latent_dim.
+
+  Inputs in [0, 1] as TD-MPC's and the authors' `NormalizeImg` (REFERENCE.md's x/255 - 0.5 is TD-MPC2's).
 
   `dtype` is the arithmetic of the convs (float32, or bfloat16 as an opt-in for speed); parameters and
   the linear head stay float32, so z is float32 either way.
@@ -61,7 +64,7 @@ class PixelEncoder(nn.Module):
   @nn.compact
   def __call__(self, obs):
     batch_shape = obs.shape[:-3]
-    x = obs.reshape((-1,) + obs.shape[-3:]).astype(jnp.float32) / 255.0 - 0.5
+    x = obs.reshape((-1,) + obs.shape[-3:]).astype(jnp.float32) / 255.0
     for kernel in (7, 5, 3, 3):
       x = nn.Conv(self.num_channels, (kernel, kernel), strides=(2, 2), padding='VALID',
                   kernel_init=_conv_init, bias_init=nn.initializers.zeros, dtype=self.dtype,
@@ -79,7 +82,7 @@ class QHead(nn.Module):
   @nn.compact
   def __call__(self, x):
     x = nn.Dense(self.mlp_dim, kernel_init=_dense_init, bias_init=nn.initializers.zeros)(x)
-    x = jnp.tanh(nn.LayerNorm()(x))
+    x = jnp.tanh(nn.LayerNorm(epsilon=_LAYER_NORM_EPS)(x))
     x = nn.elu(nn.Dense(self.mlp_dim, kernel_init=_dense_init, bias_init=nn.initializers.zeros)(x))
     return nn.Dense(1, kernel_init=nn.initializers.zeros, bias_init=nn.initializers.zeros)(x)[..., 0]
 
@@ -92,7 +95,7 @@ class ActionEncoder(nn.Module):
   @nn.compact
   def __call__(self, a):
     u = MLP((self.mlp_dim, self.features))(a)
-    return nn.LayerNorm()(u)
+    return nn.LayerNorm(epsilon=_LAYER_NORM_EPS)(u)
 
 
 class Networks(NamedTuple):

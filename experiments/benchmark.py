@@ -123,17 +123,21 @@ def bench_update():
                 reward=jax.random.uniform(key, (H, B)), weights=jnp.ones(B),
                 indices=jnp.arange(B, dtype=jnp.int32))
   flops = _flops(jax.jit(agent.update), agent.init(key), batch, key)
-  if config.obs == 'pixels':  # The encoder's share: its passes in one update, alone.
+  if config.obs == 'pixels':  # The encoder's share: its passes in one update, alone (agent.encodings).
+    per_loss = config.encoder_adam == 'per_loss'
+    with_grad = (H + 1 if config.use_intrinsic else 1) + per_loss * (config.use_intrinsic
+                                                                     + config.contrastive)
+    without = H + (0 if config.use_intrinsic else H)  # target h(o_1..H), online h(o_1..H) without Eq. 9
     enc = agent.init(key).params['encoder']
-    online = jnp.zeros(((H + 1) * B,) + obs_shape, jnp.uint8)
-    target = jnp.zeros((H * B,) + obs_shape, jnp.uint8)
+    online = jnp.zeros((with_grad * B,) + obs_shape, jnp.uint8)
+    other = jnp.zeros((without * B,) + obs_shape, jnp.uint8)
     forward = jax.jit(lambda p, o, t: (nets.encode(p, o).sum(), nets.encode(p, t).sum()))
-    seconds = _time(forward, enc, online, target)
-    _row('update', f'  encoder forward, {(2 * H + 1) * B} images', 1, seconds, 1, 'calls',
-         f'{_flops(forward, enc, online, target) / 1e9:.1f} GFLOP')
+    seconds = _time(forward, enc, online, other)
+    _row('update', f'  encoder forward, {(with_grad + without) * B} images', 1, seconds, 1, 'calls',
+         f'{_flops(forward, enc, online, other) / 1e9:.1f} GFLOP')
     grad = jax.jit(jax.grad(lambda p, o: jnp.sum(nets.encode(p, o) ** 2)))
     seconds = _time(grad, enc, online)
-    _row('update', f'  encoder forward+backward, {(H + 1) * B} images', 1, seconds, 1, 'calls',
+    _row('update', f'  encoder forward+backward, {with_grad * B} images', 1, seconds, 1, 'calls',
          f'{_flops(grad, enc, online) / 1e9:.1f} GFLOP')
   peak = _PEAK_FLOPS.get(jax.devices()[0].device_kind)
   for seeds in map(int, _UPDATE_SEEDS.value):

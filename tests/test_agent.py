@@ -9,7 +9,7 @@ import numpy as np
 import optax
 import pytest
 
-from ccem_jax.agent import make_agent
+from ccem_jax.agent import make_agent, with_encoder_copies
 from ccem_jax.augment import augment, random_shift
 from ccem_jax.config import Config
 from ccem_jax.networks import make_networks
@@ -114,11 +114,75 @@ def test_each_loss_moves_exactly_its_parameters(component_grads, loss, groups):
   assert _moved(component_grads[loss]) == groups
 
 
-def test_contrastive_gradient_into_encoder_is_scaled_by_lr_ratio(setup, component_grads):
-  # The encoder's share of Eq. 11 is scaled by contrastive_lr / lr = 1e-5 / 3e-4 = 1/30.
+def test_per_loss_encoder_handles_carry_only_their_losses_gradients(setup):
+  # encoder_adam='per_loss' (default): Eq. 8's parts reach 'encoder', Eq. 9 'encoder_inverse', Eq. 11
+  # 'encoder_contrastive'; without the copies the encoder's gradient is their sum.
+  config, agent, state, params, batch = setup
+  assert config.encoder_adam == 'per_loss'
+  copies = with_encoder_copies(params)
+  def components(p):
+    out = agent.losses(p, state, batch, jax.random.PRNGKey(3))
+    return jnp.stack([out[name] for name in COMPONENTS])
+  jacobian = jax.jit(jax.jacrev(components))(copies)
+  grads = {name: jax.tree.map(lambda g, i=i: g[i], jacobian) for i, name in enumerate(COMPONENTS)}
+  handles = {'encoder', 'encoder_inverse', 'encoder_contrastive'}
+  expected = {'consistency_loss': {'encoder'}, 'reward_loss': {'encoder'}, 'value_loss': {'encoder'},
+              'inverse_loss': {'encoder_inverse'}, 'contrastive_loss': {'encoder_contrastive'},
+              'policy_loss': set(), 'total': handles}
+  for name, moved in expected.items():
+    assert _moved({h: grads[name][h] for h in handles}) == moved, name
+  plain = jax.jit(jax.grad(lambda p: agent.losses(p, state, batch, jax.random.PRNGKey(3))['total']))(
+      params)
+  summed = jax.tree.map(lambda *g: sum(g), *[grads['total'][h] for h in handles])
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7),
+               plain['encoder'], summed)
+
+
+def _first_adam_step(grads, lr):
+  """optax's first Adam step after a global-norm-10 clip, by hand: -lr g / (|g| + 1e-8)."""
+  scale = min(1.0, 10.0 / float(optax.global_norm(grads)))
+  return jax.tree.map(lambda g: -lr * (scale * g) / (jnp.abs(scale * g) + 1e-8), grads)
+
+
+@pytest.mark.parametrize('encoder_adam', ['per_loss', 'shared'])
+def test_first_update_moves_the_encoder_by_each_losss_adam_step(setup, encoder_adam):
+  # Adam's first step is -lr g / |g| per element. Per loss, the encoder moves by three such steps, of
+  # 3e-4 (Eq. 8), 3e-4 (Eq. 9) and 1e-5 (Eq. 11): |delta| in {1e-5, 5.9e-4, 6.1e-4} where signs cancel
+  # or add. Shared, by one step of 3e-4 on the summed (Eqs. 9, 11 lr-scaled) gradient.
   config, _, state, params, batch = setup
-  same_lr = _agent(_config(contrastive_lr=config.lr))
-  scaled = component_grads['contrastive_loss']
+  agent = _agent(_config(encoder_adam=encoder_adam))
+  state = agent.init(jax.random.PRNGKey(0)).replace(params=params)
+  key = jax.random.PRNGKey(3)
+  tree = with_encoder_copies(params) if encoder_adam == 'per_loss' else params
+  grads = jax.jit(jax.grad(lambda p: agent.losses(p, state, batch, key)['total']))(tree)
+  new_state, _ = agent.update(state, batch, key)
+  delta = jax.tree.map(lambda a, b: a - b, new_state.params['encoder'], params['encoder'])
+  model = {name: grads[name] for name in ('encoder', 'dynamics', 'reward', 'q1', 'q2')}
+  expected = _first_adam_step(model, config.lr)['encoder']
+  if encoder_adam == 'per_loss':
+    inverse = _first_adam_step({n: grads[n] for n in ('encoder_inverse', 'inverse')}, config.inverse_lr)
+    contrastive = _first_adam_step({n: grads[n] for n in ('encoder_contrastive', 'action_encoder',
+                                                          'contrastive_w')}, config.contrastive_lr)
+    expected = jax.tree.map(lambda *d: sum(d), expected, inverse['encoder_inverse'],
+                            contrastive['encoder_contrastive'])
+    magnitudes = {1e-5, 5.9e-4, 6.1e-4}
+  else:
+    magnitudes = {3e-4}
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-3, atol=2e-8), delta, expected)
+  step = np.abs(np.concatenate([np.ravel(d) for d in jax.tree.leaves(delta)]))
+  step = step[step > 0.5e-5]  # elements of tiny gradients step by less (g / (|g| + 1e-8))
+  assert step.size > 0.9 * sum(x.size for x in jax.tree.leaves(delta))
+  nearest = np.min([np.abs(step - m) for m in magnitudes], axis=0)
+  assert np.quantile(nearest, 0.99) < 5e-7
+
+
+def test_contrastive_gradient_into_encoder_is_scaled_by_lr_ratio(setup):
+  # encoder_adam='shared': the encoder's share of Eq. 11 is scaled by contrastive_lr / lr = 1/30.
+  config, _, state, params, batch = setup
+  shared = _agent(_config(encoder_adam='shared'))
+  same_lr = _agent(_config(encoder_adam='shared', contrastive_lr=config.lr))
+  scaled = jax.jit(jax.grad(
+      lambda p: shared.losses(p, state, batch, jax.random.PRNGKey(3))['contrastive_loss']))(params)
   unscaled = jax.jit(jax.grad(
       lambda p: same_lr.losses(p, state, batch, jax.random.PRNGKey(3))['contrastive_loss']))(params)
   for g_s, g_u in zip(jax.tree.leaves(scaled['encoder']), jax.tree.leaves(unscaled['encoder'])):

@@ -21,8 +21,10 @@ from ccem_jax.config import TASKS, VARIANTS, Config
     (dict(inverse_reduction='max'), 'inverse_reduction', 'sum, mean'),
     (dict(consistency_reduction='max'), 'consistency_reduction', 'mean, sum'),
     (dict(encoder_dtype='float16'), 'encoder_dtype', 'float32, bfloat16'),
+    (dict(encoder_adam='joint'), 'encoder_adam', 'per_loss, shared'),
     (dict(rho=1.5), 'rho', 'a number in [0, 1]'),
     (dict(episode_length=999), 'episode_length', 'a multiple of the action repeat 8'),
+    (dict(seed_steps=0), 'seed_steps', '>= one episode (125 agent steps)'),
 ])
 def test_bad_values_name_field_and_allowed(overrides, field, allowed):
   with pytest.raises(ValueError) as err:
@@ -38,16 +40,16 @@ def test_unknown_variant_names_the_allowed_ones():
     Config.from_variant('ccem2')
 
 
-@pytest.mark.parametrize('variant, planner, contrastive, use_intrinsic', [
-    ('ccem', 'ccem', True, True),
-    ('non_contrastive', 'ccem', False, True),
-    ('non_ccem', 'tdmpc', True, False),
-    ('tdmpc', 'tdmpc', False, False),
+@pytest.mark.parametrize('variant, planner, contrastive, use_intrinsic, target_encoder_every', [
+    ('ccem', 'ccem', True, True, 1),
+    ('non_contrastive', 'ccem', False, True, 1),
+    ('non_ccem', 'tdmpc', True, False, 1),
+    ('tdmpc', 'tdmpc', False, False, 2),  # TD-MPC's code: the whole target every 2 updates.
 ])
-def test_ablation_mapping(variant, planner, contrastive, use_intrinsic):
+def test_ablation_mapping(variant, planner, contrastive, use_intrinsic, target_encoder_every):
   config = Config.from_variant(variant)
-  assert (config.planner, config.contrastive, config.use_intrinsic) == (planner, contrastive,
-                                                                        use_intrinsic)
+  assert (config.planner, config.contrastive, config.use_intrinsic,
+          config.target_encoder_every) == (planner, contrastive, use_intrinsic, target_encoder_every)
   assert set(VARIANTS) == {'ccem', 'non_contrastive', 'non_ccem', 'tdmpc'}
 
 

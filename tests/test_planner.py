@@ -69,7 +69,7 @@ def toy_obs(dtype=jnp.float32):
 
 def toy_config(**overrides):
   # step 30_000 is past both schedules: horizon 5, min std 0.05.
-  return Config(obs='state', **{'seed_steps': 100, **overrides})
+  return Config(obs='state', **{'seed_steps': 125, **overrides})
 
 
 def small_config(**overrides):
@@ -258,7 +258,7 @@ def test_train_noise_and_seed_phase():
   # Same key: same CEM and elite, plus N(0, std_0^2) noise in training.
   noise = np.asarray(train_action - eval_action)
   assert np.all(np.abs(noise) > 0) and np.all(np.abs(noise) < 5 * np.asarray(train_pstate.std))
-  # Seed phase (step < 100) of a batch of envs: uniform in [-1, 1], whatever the observation.
+  # Seed phase (step < 125) of a batch of envs: uniform in [-1, 1], whatever the observation.
   keys = jax.random.split(jax.random.key(3), 2000)
   batched = jax.jit(jax.vmap(train.plan, in_axes=(None, None, None, 0, 0)))
   actions, pstates = batched(params, pstate, toy_obs(), keys, jnp.full((2000,), 10, jnp.int32))
