@@ -1,7 +1,7 @@
 r"""Train TD-MPC + CCEM from the command line.
 
   python experiments/train.py --task=cartpole-swingup --workdir=runs/cartpole
-  python experiments/train.py --preset=smoke --workdir=/tmp/smoke          # ~2 min on CPU, mostly compile
+  python experiments/train.py --preset=smoke --workdir=/tmp/smoke          # 2-5 min on CPU, mostly compile
   python experiments/train.py --num_seeds=5 --planner=tdmpc --nocontrastive # the TD-MPC baseline, 5 seeds
 
 Flags map onto ccem_jax.config.Config; every value is checked before any work starts. Results land in
@@ -42,8 +42,8 @@ _CACHE_DIR = flags.DEFINE_string(
 _TIME_LIMIT = flags.DEFINE_float('time_limit_s', None, 'Start no evaluation period that would end after '
                                  'this many seconds; stop at the last checkpoint (continue with --resume).')
 
-# `--preset=smoke`: a tiny network, short episodes and a few hundred steps. Measured: 139 s on the 2-core CPU,
-# most of it compilation (2026-12-12).
+# `--preset=smoke`: a tiny network, short episodes and a few hundred steps. Measured on the 2-core CPU, most of it
+# compilation: 139 s (2026-12-12); 184 s with a warm compilation cache, 280 s cold (2026-12-16, a slower machine).
 PRESETS = {
     'smoke': dict(episode_length=200, env_steps=800, eval_every=400, eval_episodes=2, seed_steps=25,
                   horizon=3, horizon_schedule_steps=50, std_schedule_steps=50, num_samples=32,
