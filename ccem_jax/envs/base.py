@@ -109,14 +109,20 @@ def _while_loop_line_search(cond_fun, body_fun, init_val, max_iter):
 _LINE_SEARCH_LOOP_ARGS = ['cond_fun', 'body_fun', 'init_val', 'max_iter']
 
 
-@contextlib.contextmanager
-def _line_search_as_while_loop():
-  """While tracing inside it, MJX's line search is `_while_loop_line_search`; restored on exit (nests)."""
+def _check_line_search_loop() -> None:
+  """Raises unless MJX still has the line-search loop `_line_search_as_while_loop` replaces."""
   original = getattr(_mjx_solver, '_while_loop_scan', None)
   if original is None or list(inspect.signature(original).parameters) != _LINE_SEARCH_LOOP_ARGS:
     raise RuntimeError('mujoco.mjx._src.solver._while_loop_scan is gone or has changed: this '
                        'mujoco-mjx version is not supported by ccem_jax.envs.base (written against '
                        'mujoco-mjx 3.17.0)')
+
+
+@contextlib.contextmanager
+def _line_search_as_while_loop():
+  """While tracing inside it, MJX's line search is `_while_loop_line_search`; restored on exit (nests)."""
+  _check_line_search_loop()
+  original = _mjx_solver._while_loop_scan
   _mjx_solver._while_loop_scan = _while_loop_line_search
   try:
     yield
@@ -124,12 +130,27 @@ def _line_search_as_while_loop():
     _mjx_solver._while_loop_scan = original
 
 
-def _with_while_line_search(fn):
-  """`fn` traced under `_line_search_as_while_loop`; `fn.__wrapped__` keeps MJX's own line search."""
-  @functools.wraps(fn)
-  def wrapped(*args, **kwargs):
+def _with_while_line_search(fn=None, *, static_argnums=()):
+  """`fn` traced under `_line_search_as_while_loop`, once per model structure and data shapes.
+
+  The traced function is a `jax.jit`, so every later call with the same model structure, data shapes
+  and static args, inside an outer trace too, reuses its jaxpr (and vmap's batched jaxpr): a training
+  run traces MJX's step for its chunk, its evaluation and its resets once per process, not once per
+  call site and run (about 4 s a trace for cartpole on CPU; the jit is inlined when compiled). The
+  loop check runs at every call. `fn.__wrapped__` is `fn` with MJX's own line search, not jitted.
+  """
+  if fn is None:
+    return functools.partial(_with_while_line_search, static_argnums=static_argnums)
+
+  def traced(*args):
     with _line_search_as_while_loop():
-      return fn(*args, **kwargs)
+      return fn(*args)
+  jitted = jax.jit(traced, static_argnums=static_argnums)
+
+  @functools.wraps(fn)
+  def wrapped(*args):
+    _check_line_search_loop()
+    return jitted(*args)
   return wrapped
 
 
@@ -154,7 +175,7 @@ def _step2(m: mjx.Model, d: mjx.Data) -> mjx.Data:
   return mjx.euler(m, d)
 
 
-@_with_while_line_search
+@_with_while_line_search(static_argnums=(2,))
 def physics_step(m: mjx.Model, d: mjx.Data, n_sub_steps: int) -> mjx.Data:
   """dm_control's `physics.step(n_sub_steps)` on forwarded data; returns forwarded data."""
   if int(m.opt.integrator) == int(mujoco.mjtIntegrator.mjINT_RK4):
