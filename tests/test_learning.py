@@ -6,8 +6,8 @@ the agent's 5-episode evaluation mean to exceed the random mean by 250, i.e. by 
 8 stds of a 5-episode mean: a random or broken agent cannot pass by luck. With this config the agent reached
 689 (seed 0, the test's) and 531 (seed 1) at 10k env steps (CPU, 2026-12-16), so the margin also leaves room
 for seed-to-seed spread. mlp_dim is 128, not the paper's 512 (or 256 as before): the planner's Q heads and the
-update's MLPs then cost 38 and 37 ms per call here instead of 71 and 81 ms (`benchmark.py --obs=state`),
-which cut the test from about 220 s to 115-185 s on a 2-core CPU.
+update's MLPs then cost 38 and 37 ms per call here instead of 71 and 81 ms (`benchmark.py --obs=state`, whose
+plan row plans 6 actions), which cut the test's run from about 220 s to 114-184 s on a 2-core CPU.
 """
 import jax
 import jax.numpy as jnp

@@ -130,28 +130,27 @@ def _line_search_as_while_loop():
     _mjx_solver._while_loop_scan = original
 
 
-def _with_while_line_search(fn=None, *, static_argnums=()):
-  """`fn` traced under `_line_search_as_while_loop`, once per model structure and data shapes.
+def _with_while_line_search(static_argnums=()):
+  """Decorator: `fn` traced under `_line_search_as_while_loop`, once per model structure and data shapes.
 
   The traced function is a `jax.jit`, so every later call with the same model structure, data shapes
   and static args, inside an outer trace too, reuses its jaxpr (and vmap's batched jaxpr): a training
   run traces MJX's step for its chunk, its evaluation and its resets once per process, not once per
-  call site and run (about 4 s a trace for cartpole on CPU; the jit is inlined when compiled). The
-  loop check runs at every call. `fn.__wrapped__` is `fn` with MJX's own line search, not jitted.
+  call site and run (about 4 s a trace for cartpole on CPU). The loop check runs at every call.
+  `fn.__wrapped__` is `fn` with MJX's own line search, not jitted.
   """
-  if fn is None:
-    return functools.partial(_with_while_line_search, static_argnums=static_argnums)
+  def decorate(fn):
+    def traced(*args):
+      with _line_search_as_while_loop():
+        return fn(*args)
+    jitted = jax.jit(traced, static_argnums=static_argnums)
 
-  def traced(*args):
-    with _line_search_as_while_loop():
-      return fn(*args)
-  jitted = jax.jit(traced, static_argnums=static_argnums)
-
-  @functools.wraps(fn)
-  def wrapped(*args):
-    _check_line_search_loop()
-    return jitted(*args)
-  return wrapped
+    @functools.wraps(fn)
+    def wrapped(*args):
+      _check_line_search_loop()
+      return jitted(*args)
+    return wrapped
+  return decorate
 
 
 def _step1(m: mjx.Model, d: mjx.Data) -> mjx.Data:
@@ -194,7 +193,7 @@ def penetrating(m: mjx.Model, d: mjx.Data) -> jax.Array:
   return jnp.any(dist < 0) if dist.size else jnp.bool_(False)
 
 
-@_with_while_line_search
+@_with_while_line_search()
 def forward(m: mjx.Model, d: mjx.Data) -> mjx.Data:
   """dm_control's `after_reset` (mj_forward; ctrl is 0 so actuation is off as there)."""
   return mjx.forward(m, d)
