@@ -44,7 +44,9 @@ def ours_at(run: str, step: int = 100_000):
 def cell(run: str) -> str:
   step, mean, std, n = ours_at(run)
   note = '' if step == 100_000 else f' (at {step // 1000}k)'
-  return f'{mean:.0f} ± {std:.0f}, {n} seed{"s" if n > 1 else ""}{note}'
+  if n == 1:  # one seed has no spread over seeds: a "± 0" would read as a measured std
+    return f'{mean:.0f}, 1 seed{note}'
+  return f'{mean:.0f} ± {std:.0f}, {n} seeds{note}'
 
 
 def other_runs(task: str, results: str = RESULTS) -> list[str]:

@@ -26,5 +26,5 @@ def test_table_reports_mean_std_and_seeds_at_100k_and_lists_labelled_runs_apart(
   row = next(l for l in table.splitlines() if l.startswith('| cartpole-swingup |'))
   assert row.split(' | ')[1:4] == ['753 ± 60', '747 ± 78', '650 ± 50, 2 seeds']
   assert '| cheetah-run | 362 ± 37 | 274 ± 69 | not run |' in table
-  assert '| cartpole-swingup | ccem.bf16 | 250 ± 0, 1 seed (at 50k) |' in table
+  assert '| cartpole-swingup | ccem.bf16 | 250, 1 seed (at 50k) |' in table
   assert (tmp_path / 'cartpole-swingup.png').exists() and not (tmp_path / 'cheetah-run.png').exists()
