@@ -308,6 +308,10 @@ def make_agent(config: Config, nets: Networks) -> Agent:
         reward_loss=jnp.mean(jax.vmap(L.rho_weighted_sum, in_axes=(1, None))(reward, config.rho)),
         consistency_loss=jnp.mean(
             jax.vmap(L.rho_weighted_sum, in_axes=(1, None))(consistency, config.rho)),
+        # Eq. 7's loss had every prediction been zero: the latent scale the consistency loss reads against.
+        latent_scale=jnp.mean(jax.vmap(L.rho_weighted_sum, in_axes=(1, None))(
+            _vmap2(lambda zt: L.consistency_loss(jnp.zeros_like(zt), zt, config.consistency_reduction))(
+                z_target_tp1), config.rho)),
         policy_loss=mean_policy,
         told_loss=weighted_model + mean_policy,
         intrinsic_reward_mean=jnp.mean(r_i),

@@ -205,6 +205,21 @@ def test_intrinsic_reward_in_q_target_only_with_curiosity(setup):
   np.testing.assert_allclose(on['consistency_loss'], off['consistency_loss'])
 
 
+@pytest.mark.parametrize('reduction', ['mean', 'sum'])
+def test_latent_scale_is_the_rho_weighted_square_of_the_consistency_targets(setup, reduction):
+  # States are not augmented, so the targets of Eq. 7 are the target encoder of o_1 .. o_H; the metric is
+  # sum_t rho^t of their squares (mean or sum over latent dims), averaged over the batch.
+  _, _, state, params, batch = setup
+  config = _config(consistency_reduction=reduction)
+  out = _jitted_losses(config)(params, state, batch, jax.random.PRNGKey(3))
+  nets = make_networks(config, (OBS_DIM,), ACTION_DIM)
+  z = np.asarray(nets.encode(state.target_params['encoder'], batch.obs[1:]))
+  square = np.square(z).mean(-1) if reduction == 'mean' else np.square(z).sum(-1)  # (H, B)
+  expected = np.mean(np.sum(config.rho ** np.arange(H)[:, None] * square, axis=0))
+  assert expected > 0
+  np.testing.assert_allclose(out['latent_scale'], expected, rtol=1e-5)
+
+
 @pytest.mark.parametrize('clock, env_step, decay_factor', [
     ('env_step', 100_000, math.exp(-1.0)), ('env_step', 0, 1.0), ('update_step', 100_000, 1.0)])
 def test_intrinsic_reward_max_is_c_decay_max_extrinsic(clock, env_step, decay_factor):
