@@ -1,0 +1,29 @@
+#!/bin/bash
+# The GPU measurements still open in issues #5 (update: per-loss vs shared encoder Adam, bfloat16 convs) and #4
+# (dm_control backend end to end, 1 and 5 seeds), for one device command. Run after the tool's wheel prefix:
+#   DEADLINE=540 bash experiments/device_bench.sh
+# DEADLINE (s) bounds the whole script; a step starts only with 30 s left and is cut at its own cap or the
+# deadline. Out: $OUT/bench.txt (log, printed tables) and one JSON of rows per step (6 files).
+DEADLINE=${DEADLINE:-540}; START=$(date +%s)
+LOG=$OUT/bench.txt
+left() { echo $(( DEADLINE - ($(date +%s) - START) )); }
+step() {  # step NAME CAP_S COMMAND...
+  local name=$1 cap=$2 t; shift 2; t=$(left)
+  if [ "$t" -le 30 ]; then echo "== $name: not run, ${t} s of DEADLINE left" >> $LOG; return; fi
+  [ "$cap" -lt "$t" ] && t=$cap
+  echo "== $name (timeout $t s) $(date -u +%H:%M:%S)" >> $LOG
+  timeout "$t" "$@" >> $LOG 2>&1; echo "== $name: rc=$? $(date -u +%H:%M:%S)" >> $LOG
+}
+nvidia-smi -L > $LOG 2>&1
+B="python3 experiments/benchmark.py"
+step update_per_loss 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_adam=per_loss \
+  --json_out=$OUT/update_per_loss.json
+step update_shared 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_adam=shared \
+  --json_out=$OUT/update_shared.json
+step update_bf16 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_dtype=bfloat16 \
+  --json_out=$OUT/update_bf16.json
+step train_dmc_1 200 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
+  --train_seeds=1 --json_out=$OUT/train_dmc_1.json
+step train_dmc_5 400 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
+  --train_seeds=5 --json_out=$OUT/train_dmc_5.json
+echo "== done $(date -u +%H:%M:%S), $(left) s of DEADLINE left" >> $LOG
