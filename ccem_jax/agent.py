@@ -286,6 +286,10 @@ def make_agent(config: Config, nets: Networks) -> Agent:
     # TD-MPC scales the model gradient (not the policy's) by 1/H.
     total = horizon_scale * weighted_model + mean_policy
 
+    def weighted_consistency(z, z_target):  # (H, B, L) each -> () batch mean of the rho-weighted Eq. 7
+      losses = _vmap2(lambda a, b: L.consistency_loss(a, b, config.consistency_reduction))(z, z_target)
+      return jnp.mean(jax.vmap(L.rho_weighted_sum, in_axes=(1, None))(losses, config.rho))
+
     out = {}
     if config.use_intrinsic:  # Eqs. 2 and 9, online latents of both observations, with gradient.
       a_inv = nets.inverse(params, z_obs[:-1], z_obs[1:])
@@ -309,9 +313,9 @@ def make_agent(config: Config, nets: Networks) -> Agent:
         consistency_loss=jnp.mean(
             jax.vmap(L.rho_weighted_sum, in_axes=(1, None))(consistency, config.rho)),
         # Eq. 7's loss had every prediction been zero: the latent scale the consistency loss reads against.
-        latent_scale=jnp.mean(jax.vmap(L.rho_weighted_sum, in_axes=(1, None))(
-            _vmap2(lambda zt: L.consistency_loss(jnp.zeros_like(zt), zt, config.consistency_reduction))(
-                z_target_tp1), config.rho)),
+        latent_scale=weighted_consistency(jnp.zeros_like(z_target_tp1), z_target_tp1),
+        # Eq. 7's loss of the online encoder's own h(o_{t+1}): how far the EMA target lags the encoder.
+        target_gap=weighted_consistency(sg(z_obs[1:]), z_target_tp1),
         policy_loss=mean_policy,
         told_loss=weighted_model + mean_policy,
         intrinsic_reward_mean=jnp.mean(r_i),

@@ -206,18 +206,22 @@ def test_intrinsic_reward_in_q_target_only_with_curiosity(setup):
 
 
 @pytest.mark.parametrize('reduction', ['mean', 'sum'])
-def test_latent_scale_is_the_rho_weighted_square_of_the_consistency_targets(setup, reduction):
-  # States are not augmented, so the targets of Eq. 7 are the target encoder of o_1 .. o_H; the metric is
-  # sum_t rho^t of their squares (mean or sum over latent dims), averaged over the batch.
+def test_latent_scale_and_target_gap_are_rho_weighted_squares_by_hand(setup, reduction):
+  # States are not augmented, so the targets of Eq. 7 are the target encoder of o_1 .. o_H. latent_scale is
+  # sum_t rho^t of their squares (mean or sum over latent dims), target_gap the same of their difference
+  # to the online encoder's latents of o_1 .. o_H; both averaged over the batch.
   _, _, state, params, batch = setup
   config = _config(consistency_reduction=reduction)
   out = _jitted_losses(config)(params, state, batch, jax.random.PRNGKey(3))
   nets = make_networks(config, (OBS_DIM,), ACTION_DIM)
-  z = np.asarray(nets.encode(state.target_params['encoder'], batch.obs[1:]))
-  square = np.square(z).mean(-1) if reduction == 'mean' else np.square(z).sum(-1)  # (H, B)
-  expected = np.mean(np.sum(config.rho ** np.arange(H)[:, None] * square, axis=0))
-  assert expected > 0
-  np.testing.assert_allclose(out['latent_scale'], expected, rtol=1e-5)
+  z_target = np.asarray(nets.encode(state.target_params['encoder'], batch.obs[1:]))
+  z_online = np.asarray(nets.encode(params['encoder'], batch.obs[1:]))  # perturbed: differs from target
+  def by_hand(x):  # (H, B, L) -> ()
+    square = np.square(x).mean(-1) if reduction == 'mean' else np.square(x).sum(-1)
+    return np.mean(np.sum(config.rho ** np.arange(H)[:, None] * square, axis=0))
+  assert by_hand(z_target) > 0 and by_hand(z_online - z_target) > 0
+  np.testing.assert_allclose(out['latent_scale'], by_hand(z_target), rtol=1e-5)
+  np.testing.assert_allclose(out['target_gap'], by_hand(z_online - z_target), rtol=1e-5)
 
 
 @pytest.mark.parametrize('clock, env_step, decay_factor', [
