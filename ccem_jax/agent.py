@@ -264,8 +264,9 @@ def make_agent(config: Config, nets: Networks) -> Agent:
 
     value = _vmap2(L.value_loss)(q1, q2, target)
     reward = _vmap2(L.reward_loss)(r_pred, batch.reward)
-    consistency = _vmap2(lambda z, zt: L.consistency_loss(z, zt, config.consistency_reduction))(
-        z_rollout_tp1, z_target_tp1)
+    def consistency_of(z, z_target):  # (H, B, L) each -> (H, B) Eq. 7 per entry
+      return _vmap2(lambda a, b: L.consistency_loss(a, b, config.consistency_reduction))(z, z_target)
+    consistency = consistency_of(z_rollout_tp1, z_target_tp1)
     td_error = jax.vmap(L.rho_weighted_sum, in_axes=(1, None))(
         _vmap2(L.td_error)(q1, q2, target), config.rho)
 
@@ -286,8 +287,7 @@ def make_agent(config: Config, nets: Networks) -> Agent:
     # TD-MPC scales the model gradient (not the policy's) by 1/H.
     total = horizon_scale * weighted_model + mean_policy
 
-    def weighted_consistency(z, z_target):  # (H, B, L) each -> () batch mean of the rho-weighted Eq. 7
-      losses = _vmap2(lambda a, b: L.consistency_loss(a, b, config.consistency_reduction))(z, z_target)
+    def rho_mean(losses):  # (H, B) -> () batch mean of sum_t rho^t losses_t
       return jnp.mean(jax.vmap(L.rho_weighted_sum, in_axes=(1, None))(losses, config.rho))
 
     out = {}
@@ -308,14 +308,13 @@ def make_agent(config: Config, nets: Networks) -> Agent:
       out['contrastive_loss'] = jnp.zeros(())
 
     out.update(
-        value_loss=jnp.mean(jax.vmap(L.rho_weighted_sum, in_axes=(1, None))(value, config.rho)),
-        reward_loss=jnp.mean(jax.vmap(L.rho_weighted_sum, in_axes=(1, None))(reward, config.rho)),
-        consistency_loss=jnp.mean(
-            jax.vmap(L.rho_weighted_sum, in_axes=(1, None))(consistency, config.rho)),
+        value_loss=rho_mean(value),
+        reward_loss=rho_mean(reward),
+        consistency_loss=rho_mean(consistency),
         # Eq. 7's loss had every prediction been zero: the latent scale the consistency loss reads against.
-        latent_scale=weighted_consistency(jnp.zeros_like(z_target_tp1), z_target_tp1),
+        latent_scale=rho_mean(consistency_of(jnp.zeros_like(z_target_tp1), z_target_tp1)),
         # Eq. 7's loss of the online encoder's own h(o_{t+1}): how far the EMA target lags the encoder.
-        target_gap=weighted_consistency(sg(z_obs[1:]), z_target_tp1),
+        target_gap=rho_mean(consistency_of(sg(z_obs[1:]), z_target_tp1)),
         policy_loss=mean_policy,
         told_loss=weighted_model + mean_policy,
         intrinsic_reward_mean=jnp.mean(r_i),
