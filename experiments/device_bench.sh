@@ -1,6 +1,7 @@
 #!/bin/bash
 # The GPU measurements still open in issues #5 (update: per-loss vs shared encoder Adam, bfloat16 convs) and #4
-# (dm_control backend end to end, 1 and 5 seeds), for one device command. Run after the tool's wheel prefix:
+# (dm_control backend end to end, 1 and 5 seeds), then every lax.scan rolled vs unrolled (probes/scan_unroll.py),
+# for one device command. Run after the tool's wheel prefix:
 #   DEADLINE=540 bash experiments/device_bench.sh
 # DEADLINE (s) bounds the whole script; a step starts only with 30 s left and is cut at its own cap or the
 # deadline. Out: $OUT/bench.txt (log, printed tables) and one JSON of rows per step (6 files).
@@ -26,4 +27,7 @@ step train_dmc_1 200 $B --parts=train --train_backends=dmc --train_env_steps=100
   --train_seeds=1 --json_out=$OUT/train_dmc_1.json
 step train_dmc_5 400 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
   --train_seeds=5 --json_out=$OUT/train_dmc_5.json
+P="python3 experiments/probes/scan_unroll.py"
+step scan_rolled 90 $P --unroll=false
+step scan_unrolled 90 $P --unroll=true
 echo "== done $(date -u +%H:%M:%S), $(left) s of DEADLINE left" >> $LOG
