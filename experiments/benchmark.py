@@ -107,7 +107,7 @@ def bench_update():
   import jax
   import jax.numpy as jnp
   from ccem_jax import agent as agent_lib, networks
-  from ccem_jax.replay import Batch
+  from profile_ops import update_batch
   config = _config(obs=_OBS.value, batch_size=_UPDATE_BATCH.value)
   obs_shape = (84, 84, 9) if config.obs == 'pixels' else (5,)
   action_dim = 6
@@ -115,13 +115,7 @@ def bench_update():
   agent = agent_lib.make_agent(config, nets)
   H, B = config.horizon, config.batch_size
   key = jax.random.PRNGKey(0)
-  if config.obs == 'pixels':
-    obs = jax.random.randint(key, (H + 1, B) + obs_shape, 0, 255).astype(jnp.uint8)
-  else:
-    obs = jax.random.normal(key, (H + 1, B) + obs_shape)
-  batch = Batch(obs=obs, action=jax.random.uniform(key, (H, B, action_dim), minval=-1, maxval=1),
-                reward=jax.random.uniform(key, (H, B)), weights=jnp.ones(B),
-                indices=jnp.arange(B, dtype=jnp.int32))
+  batch = update_batch(config, obs_shape, action_dim, key)
   flops = _flops(jax.jit(agent.update), agent.init(key), batch, key)
   if config.obs == 'pixels':  # The encoder's share: its passes in one update, alone (agent.encodings).
     per_loss = config.encoder_adam == 'per_loss'

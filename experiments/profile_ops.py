@@ -4,7 +4,8 @@
 `jax.profiler.ProfileData`, and attributes every device event that names its HLO op (`hlo_op` stat) to
 that op of the compiled program. Each op is labelled from the program's HLO text: its opcode (or the
 cuDNN / cuBLAS custom-call target) and the JAX operation it came from (`op_name` metadata). Used by
-`benchmark.py --profile`; nothing here asserts anything.
+`benchmark.py --profile`; nothing here asserts anything. `update_batch` is the random replay batch the update
+benchmarks (benchmark.py, probes/) time the update on.
 """
 import collections
 import glob
@@ -31,6 +32,22 @@ def median_seconds(compiled, *args, repeats: int) -> float:
     jax.block_until_ready(compiled(*args))
     times.append(time.perf_counter() - t0)
   return statistics.median(times)
+
+
+def update_batch(config, obs_shape: tuple, action_dim: int, key):
+  """A random replay `Batch` of `config`'s (H+1, B) slices: uint8 pixels (or normal states), uniform
+  actions in [-1, 1] and rewards in [0, 1], unit importance weights."""
+  import jax
+  import jax.numpy as jnp
+  from ccem_jax.replay import Batch
+  H, B = config.horizon, config.batch_size
+  if config.obs == 'pixels':
+    obs = jax.random.randint(key, (H + 1, B) + obs_shape, 0, 255).astype(jnp.uint8)
+  else:
+    obs = jax.random.normal(key, (H + 1, B) + obs_shape)
+  return Batch(obs=obs, action=jax.random.uniform(key, (H, B, action_dim), minval=-1, maxval=1),
+               reward=jax.random.uniform(key, (H, B)), weights=jnp.ones(B),
+               indices=jnp.arange(B, dtype=jnp.int32))
 
 
 def hlo_labels(hlo_text: str) -> dict:

@@ -38,10 +38,9 @@ def main(argv):
   import ccem_jax  # pylint: disable=unused-import,import-outside-toplevel
   import jax.numpy as jnp  # pylint: disable=import-outside-toplevel
   sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-  from profile_ops import median_seconds  # pylint: disable=import-outside-toplevel
+  from profile_ops import median_seconds, update_batch  # pylint: disable=import-outside-toplevel
   from ccem_jax import agent as agent_lib, networks, planner as planner_lib  # pylint: disable=import-outside-toplevel
   from ccem_jax.config import Config  # pylint: disable=import-outside-toplevel
-  from ccem_jax.replay import Batch  # pylint: disable=import-outside-toplevel
 
   config = Config(batch_size=_BATCH.value)
   obs_shape, action_dim = (84, 84, 9), 6
@@ -49,10 +48,7 @@ def main(argv):
   agent = agent_lib.make_agent(config, nets)
   H, B = config.horizon, config.batch_size
   key = jax.random.PRNGKey(0)
-  batch = Batch(obs=jax.random.randint(key, (H + 1, B) + obs_shape, 0, 255).astype(jnp.uint8),
-                action=jax.random.uniform(key, (H, B, action_dim), minval=-1, maxval=1),
-                reward=jax.random.uniform(key, (H, B)), weights=jnp.ones(B),
-                indices=jnp.arange(B, dtype=jnp.int32))
+  batch = update_batch(config, obs_shape, action_dim, key)
   state = agent.init(key)
   tag = 'unrolled' if _UNROLL.value else 'rolled'
   t0 = time.perf_counter()

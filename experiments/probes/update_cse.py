@@ -8,15 +8,19 @@ forward passes of o_0 are the same convolutions of the same inputs; the question
 common-subexpression pass merges them (it does: BUILD_NOTES.md, "Decisions", per-loss encoder Adam).
 Nothing here is used by the library.
 """
+import os
+import sys
+
 import ccem_jax  # pylint: disable=unused-import  (first: sets the XLA:CPU flag before JAX starts)
 from absl import app
 from absl import flags
 import jax
-import jax.numpy as jnp
 
-from ccem_jax import agent as agent_lib, networks
-from ccem_jax.config import ENCODER_ADAMS, Config
-from ccem_jax.replay import Batch
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+from profile_ops import update_batch  # pylint: disable=wrong-import-position
+
+from ccem_jax import agent as agent_lib, networks  # pylint: disable=wrong-import-position
+from ccem_jax.config import ENCODER_ADAMS, Config  # pylint: disable=wrong-import-position
 
 _BATCH = flags.DEFINE_integer('batch', 16, 'Update batch size.')
 
@@ -33,14 +37,10 @@ def main(argv):
   for adam in ENCODER_ADAMS:
     config = Config(batch_size=_BATCH.value, encoder_adam=adam)
     agent = agent_lib.make_agent(config, networks.make_networks(config, obs_shape, action_dim))
-    H, B = config.horizon, config.batch_size
-    batch = Batch(obs=jax.random.randint(key, (H + 1, B) + obs_shape, 0, 255).astype(jnp.uint8),
-                  action=jax.random.uniform(key, (H, B, action_dim), minval=-1, maxval=1),
-                  reward=jax.random.uniform(key, (H, B)), weights=jnp.ones(B),
-                  indices=jnp.arange(B, dtype=jnp.int32))
+    batch = update_batch(config, obs_shape, action_dim, key)
     lowered = jax.jit(agent.update).lower(agent.init(key), batch, key)
     compiled = lowered.compile()
-    print(f'encoder_adam={adam:8s} B={B}: convolutions lowered '
+    print(f'encoder_adam={adam:8s} B={config.batch_size}: convolutions lowered '
           f'{lowered.as_text().count("stablehlo.convolution")}, compiled '
           f'{compiled.as_text().count(" convolution(")}; GFLOP lowered {_flops(lowered.cost_analysis()) / 1e9:.2f}, '
           f'compiled {_flops(compiled.cost_analysis()) / 1e9:.2f} ({jax.devices()[0].platform})', flush=True)
