@@ -8,8 +8,9 @@ Unrolling is done here by wrapping `jax.lax.scan` before the library is imported
 option for it. The question: on the GPU every iteration of a rolled scan is a while-loop iteration (its
 trip-count test, and the residual stacking of the backward pass); does removing them shorten the
 latency-bound plan step (6 CEM iterations x 5 horizon steps + 5 policy steps) and the update (5 rollout
-steps, forward and backward)? On the CPU unrolling changes the update's float32 results by at most one
-ulp-scale difference (3 of 81 output leaves differ, max 6e-8), so it is not bit-for-bit the same program.
+steps, forward and backward)? On the CPU (B=32, a one-off comparison of saved outputs) unrolling changed 3 of 81
+leaves of the new params, the update's metrics and one planned action, by at most 6e-8: not bit-for-bit
+the same program.
 Each row: median ms of --repeats calls after a warm-up call. Nothing here is used by the library.
 """
 import os
