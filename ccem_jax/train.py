@@ -274,10 +274,14 @@ class DivergenceError(RuntimeError):
 
 
 def seed_sharding(num_seeds: int):
-  """A NamedSharding that splits the leading seed axis over all devices, or None on one device."""
+  """A NamedSharding that splits the leading seed axis over all devices; on one device, that device.
+
+  Never None: the state a checkpoint restores is committed to its devices, so the state of a fresh run must
+  be too, or the resumed run lowers (and compiles) every program anew instead of hitting the compilation
+  cache of the fresh one."""
   devices = jax.devices()
   if len(devices) == 1:
-    return None
+    return jax.sharding.SingleDeviceSharding(devices[0])
   if num_seeds % len(devices):
     raise ValueError(f'invalid num_seeds={num_seeds}: allowed multiples of the device count '
                      f'({len(devices)}) when running on several devices')

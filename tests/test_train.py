@@ -184,6 +184,17 @@ def test_corrupt_and_incompatible_checkpoints_name_the_file(tmp_path, runs):
     Checkpointer(str(workdir)).restore(2, states, config)
 
 
+def test_restored_state_lowers_like_a_fresh_one(runs):
+  # A restored checkpoint is committed to its device. Were the fresh state not, every program of a resumed
+  # run would lower to other HLO (argument shardings) and miss the compilation cache of the fresh run:
+  # this CPU, STATE's resume after the first period, 80 s of compiling against 13 s (BUILD_NOTES.md).
+  config = Config(**STATE)
+  fresh = train.checkpointed(train.init_seeds(train.make_train(config)))
+  restored, _ = Checkpointer(str(runs['seed0'])).restore(2, fresh, config)
+  lowered = lambda states: jax.jit(lambda s: s).lower(states).as_text()
+  assert lowered(restored) == lowered(fresh)
+
+
 def test_seed_i_of_n_seed_run_equals_single_seed_run(runs):
   seed1 = [(s, r) for s, seed, r in read_eval(runs['four_seeds']) if seed == 1]
   single = [(s, r) for s, _, r in read_eval(runs['seed1'])]
