@@ -290,19 +290,23 @@ def test_workdir_that_is_a_file_is_rejected(tmp_path):
 
 
 def test_divergence_stops_with_message_and_keeps_last_good_checkpoint(tmp_path, monkeypatch):
-  real_make_agent = train.agent_lib.make_agent
+  # The parameters turn NaN between the first and second chunk (320 env steps): the second chunk's losses
+  # are NaN. Poisoned on the host, so the run's programs are STATE's, which the fixture has compiled.
+  real_make_train = train.make_train
 
-  def poisoned_make_agent(config, nets):
-    agent = real_make_agent(config, nets)
+  def poisoned_make_train(config):
+    trainer = real_make_train(config)
 
-    def update(state, batch, key):  # the loss turns NaN after the first chunk (320 env steps)
-      state, metrics = agent.update(state, batch, key)
-      return state, dict(metrics, total=metrics['total'] + jnp.where(state.env_step > 320, jnp.nan, 0.))
-    return agent._replace(update=update)
+    def chunk_seeds(states, start_step):
+      if int(start_step) > 0:
+        params = jax.tree.map(lambda x: x * jnp.nan, states.agent.params)
+        states = states.replace(agent=states.agent.replace(params=params))
+      return trainer.chunk_seeds(states, start_step)
+    return trainer._replace(chunk_seeds=chunk_seeds)
 
-  monkeypatch.setattr(train.agent_lib, 'make_agent', poisoned_make_agent)
+  monkeypatch.setattr(train, 'make_train', poisoned_make_train)
   with pytest.raises(train.DivergenceError, match=r'non-finite loss for seed\(s\) \[0\].*checkpoints/1'):
-    train.train_and_evaluate(Config(obs='state', **TINY), str(tmp_path))
+    train.train_and_evaluate(Config(**STATE), str(tmp_path))
   assert Checkpointer(str(tmp_path)).latest_step() == 1
   assert [row[0] for row in read_eval(tmp_path)] == [320]
 
