@@ -503,9 +503,9 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
   from ccem_jax.logger import RunLogger
   os.makedirs(workdir, exist_ok=True)
   # JAX's in-memory tracing caches (LRU) change how a program lowers: after much other tracing in a process
-  # (the test suite, several runs in one process), the same config lowered to other HLO than in a fresh
-  # process, missed the persistent compilation cache and compiled anew (BUILD_NOTES.md, "Training loop").
-  # Cleared, every run lowers as in a fresh process.
+  # (measured in the test suite), the same config lowered to other HLO than in a fresh process, missed the
+  # persistent compilation cache and compiled anew (BUILD_NOTES.md, "Training loop"). Cleared, every run
+  # lowers as in a fresh process.
   jax.clear_caches()
   trainer = make_train(config)
   logger = RunLogger(workdir, **({'stream': log_stream} if log_stream else {}))
