@@ -230,8 +230,11 @@ def make_train(config: Config) -> Trainer:
     rss, metrics = jax.lax.scan(episode, rss, starts)  # metrics (episodes, steps, S)
     return rss, jax.tree.map(lambda x: jnp.moveaxis(x, 2, 0), metrics)
 
-  chunk_seeds = jax.jit(chunk, donate_argnums=0)
-  pretrain_seeds = jax.jit(pretrain, donate_argnums=0)
+  # Every output of these keeps the seeds' sharding of the input (the state of `init_seeds`): left to XLA,
+  # a sharded chunk returned some leaves replicated and the next call compiled the chunk again.
+  sharding = seed_sharding(config.num_seeds)
+  chunk_seeds = jax.jit(chunk, donate_argnums=0, out_shardings=sharding)
+  pretrain_seeds = jax.jit(pretrain, donate_argnums=0, out_shardings=sharding)
 
   def evaluate_seeds(params, keys, step):
     """Returns (S, eval_episodes) of eval returns: seeds x episodes flattened into one env batch."""
@@ -263,7 +266,7 @@ def make_train(config: Config) -> Trainer:
                  learn_step=learn_step,
                  chunk_seeds=chunk_seeds, act_seeds=act_seeds,
                  pretrain=pretrain_seeds,
-                 evaluate_seeds=jax.jit(evaluate_seeds) if on_mjx else None,
+                 evaluate_seeds=jax.jit(evaluate_seeds, out_shardings=sharding) if on_mjx else None,
                  episodes_per_chunk=episodes_per_chunk)
 
 
@@ -343,10 +346,12 @@ class _DmcRunner:
       key, key_reset = jax.random.split(rs.key)
       return rs.replace(key=key, planner=planner.reset(rs.planner, step)), key_reset
 
-    self._act = jax.jit(jax.vmap(act, in_axes=(0, 0, None)), donate_argnums=0)
-    self._start = jax.jit(jax.vmap(start_episode, in_axes=(0, None)), donate_argnums=0)
+    sharding = seed_sharding(config.num_seeds)  # outputs keep the seeds' sharding (see make_train)
+    self._act = jax.jit(jax.vmap(act, in_axes=(0, 0, None)), donate_argnums=0, out_shardings=sharding)
+    self._start = jax.jit(jax.vmap(start_episode, in_axes=(0, None)), donate_argnums=0,
+                          out_shardings=sharding)
     # Donated: the replay inside the state is updated in place instead of copied every step.
-    self._learn = jax.jit(trainer.learn_step, donate_argnums=0)
+    self._learn = jax.jit(trainer.learn_step, donate_argnums=0, out_shardings=sharding)
     self._pretrain = trainer.pretrain
     plan = jax.vmap(eval_planner.plan, in_axes=(0, 0, 0, 0, None))
     self._eval_plan = jax.jit(plan)

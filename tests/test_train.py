@@ -83,11 +83,26 @@ def runs(tmp_path_factory):
   serves the CLI subprocesses that compile the same programs)."""
   root = tmp_path_factory.mktemp('runs')
   out = {}
+  make_train = train.make_train
   for name, kwargs in (('seed0', STATE), ('seed1', dict(STATE, seed=1)),
                        ('four_seeds', dict(STATE, num_seeds=4))):
     out[name] = root / name
-    train.train_and_evaluate(Config(**kwargs), str(out[name]))
+    made = []  # the run's Trainer, to count the programs its jitted functions compiled
+    train.make_train = lambda c: made.append(make_train(c)) or made[-1]
+    try:
+      train.train_and_evaluate(Config(**kwargs), str(out[name]))
+    finally:
+      train.make_train = make_train
+    # Counted now: the next run's jax.clear_caches() empties them.
+    out[name, 'programs'] = made[-1].chunk_seeds._cache_size(), made[-1].evaluate_seeds._cache_size()
   return out
+
+
+def test_each_period_runs_the_same_compiled_programs(runs):
+  # Two evaluation periods per run: the second chunk and evaluation take the state the first returned
+  # (a fresh state that differed from it, e.g. uncommitted to its device, compiled both again).
+  for name in ('seed0', 'seed1', 'four_seeds'):
+    assert runs[name, 'programs'] == (1, 1), name
 
 
 def test_kill_after_first_checkpoint_and_resume_gives_same_eval_rows(tmp_path, runs):
@@ -233,7 +248,13 @@ config = Config(**json.loads(sys.argv[1]))
 assert jax.device_count() == 4, jax.device_count()
 states = train.init_seeds(train.make_train(config))
 assert len(states.key.sharding.device_set) == 4, states.key.sharding
+made = []  # the run's Trainer, to count the programs its jitted chunk compiled
+make_train = train.make_train
+train.make_train = lambda c: made.append(make_train(c)) or made[-1]
 train.train_and_evaluate(config, sys.argv[2])
+# Each period's chunk took the state of the one before: one program for both (a chunk that returned a leaf
+# with another sharding than it was given compiled again, 48 s here).
+assert made[-1].chunk_seeds._cache_size() == 1, made[-1].chunk_seeds._cache_size()
 '''
 
 
