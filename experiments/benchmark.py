@@ -259,7 +259,8 @@ def bench_loop():
       config = _config(task=task, obs=_OBS.value, num_seeds=seeds)
       trainer = train.make_train(config)
       env = trainer.env
-      rss = train.init_seeds(trainer)
+      rss = train.init_seeds(trainer)  # its env state is zeros: reset, as each episode of a chunk does
+      rss = rss.replace(env=jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), seeds)))
       step0 = config.seed_steps + config.horizon_schedule_steps
 
       def scan(body):

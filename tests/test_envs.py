@@ -14,7 +14,7 @@ from dm_control.utils import rewards as dm_rewards
 from mujoco import mjx
 
 from ccem_jax import config
-from ccem_jax.envs import check_action, check_state, make_env, rewards
+from ccem_jax.envs import EnvState, check_action, check_state, make_env, rewards
 
 TASKS = tuple(config.TASKS)
 N_STEP = 8  # Batch of the vmapped step under test.
@@ -204,7 +204,8 @@ def test_while_loop_line_search_equals_mjx_scan_and_does_not_leak():
   m, n = env.mjx_model, env.mjx_task.n_sub_steps
   ours = jax.jit(jax.vmap(lambda d, c: base.physics_step(m, d.replace(ctrl=c), n)))
   mjx_own = jax.jit(jax.vmap(lambda d, c: base.physics_step.__wrapped__(m, d.replace(ctrl=c), n)))
-  d_ours = d_mjx = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(0), 3)).data
+  # Reset poses from the parity tests' compiled reset: no program of its own to compile.
+  d_ours = d_mjx = jax.tree.map(lambda x: x[:3], reset_batch('cheetah-run').data)
   ctrls = jax.random.uniform(jax.random.PRNGKey(1), (30, 3, env.action_dim), minval=-1, maxval=1)
   for ctrl in ctrls:
     d_ours, d_mjx = ours(d_ours, ctrl), mjx_own(d_mjx, ctrl)
@@ -226,7 +227,7 @@ def test_changed_mjx_line_search_loop_raises_a_clear_error(monkeypatch):
   env = make_env('cartpole-swingup', backend='mjx', obs='state')
   monkeypatch.setattr(mjx_solver, '_while_loop_scan', lambda cond, body, init: init)
   with pytest.raises(RuntimeError, match='_while_loop_scan is gone or has changed'):
-    base.physics_step(env.mjx_model, env.reset(jax.random.PRNGKey(0)).data, 1)
+    base.physics_step(env.mjx_model, env.init_data, 1)
 
 
 # ------------------------------------------------------------------ physics='host' (envs/host.py)
@@ -249,8 +250,12 @@ def test_host_physics_follows_dm_control_bit_for_bit(task):
   physics.forward()
   start = np.empty(size)
   mujoco.mj_getState(physics.model.ptr, physics.data.ptr, start, host_lib.SPEC)
-  state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.key(0), 1))
-  state = state.replace(host=jnp.asarray(start.view(np.uint32))[None])
+  # A batch of one whose physics is dm_control's state; the float32 fields are overwritten by the first
+  # step (a reset would only compile another program).
+  state = EnvState(obs=jnp.zeros((1,) + env.obs_shape), reward=jnp.zeros(1), done=jnp.zeros(1, bool),
+                   step=jnp.zeros(1, jnp.int32), invalid=jnp.zeros(1, bool),
+                   data=jax.tree.map(lambda x: x[None], env.init_data),
+                   host=jnp.asarray(start.view(np.uint32))[None])
   step = jax.jit(jax.vmap(env.step))
   lower, upper = physics.model.actuator_ctrlrange.T
   for _ in range(8):
