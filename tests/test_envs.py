@@ -274,13 +274,16 @@ def test_host_physics_follows_dm_control_bit_for_bit(task):
 
 def test_host_physics_matches_mjx_physics_and_flags_bad_states():
   task = 'cheetah-run'
-  mjx_env = make_env(task, 'mjx', 'state')
-  host_env = make_env(task, 'mjx', 'state', physics='host')
-  keys = jax.random.split(jax.random.key(1), 3)
-  a, b = jax.jit(jax.vmap(mjx_env.reset))(keys), jax.jit(jax.vmap(host_env.reset))(keys)
-  step_a, step_b = jax.jit(jax.vmap(mjx_env.step)), jax.jit(jax.vmap(host_env.step))
+  # The MJX side runs the parity tests' compiled programs; the host side starts from the same reset states
+  # (its reset is MJX's plus this conversion to float64; run in tests/test_train.py's host-physics run).
+  mjx_env, _, step_a, _ = compiled(task)
+  host_env = make_env(task, 'mjx', 'state', physics='host', episode_length=mjx_env.episode_length)
+  a = jax.tree.map(lambda x: x[:N_STEP], reset_batch(task))
+  to_host = jax.jit(jax.vmap(host_env._host.jax_initial_state))  # pylint: disable=protected-access
+  b = a.replace(host=to_host(a.data))
+  step_b = jax.jit(jax.vmap(host_env.step))
   for t in range(10):
-    actions = jax.random.uniform(jax.random.key(t), (3, mjx_env.action_dim), minval=-1, maxval=1)
+    actions = jax.random.uniform(jax.random.key(t), (N_STEP, mjx_env.action_dim), minval=-1, maxval=1)
     a, b = step_a(a, actions), step_b(b, actions)
     # float32 MJX against float64 MuJoCo: the same dynamics to float32 accuracy.
     np.testing.assert_allclose(np.asarray(b.obs), np.asarray(a.obs), atol=1e-3, rtol=1e-3)
@@ -291,8 +294,8 @@ def test_host_physics_matches_mjx_physics_and_flags_bad_states():
   states = bits.view(np.float64)
   nq = host_env.mj_model.nq
   states[1, 1 + nq] = np.nan  # qvel[0] (the state is time, qpos, qvel, ...)
-  b = step_b(b.replace(host=jnp.asarray(bits)), jnp.zeros((3, mjx_env.action_dim)))
-  assert np.asarray(b.invalid).tolist() == [False, True, False]
+  b = step_b(b.replace(host=jnp.asarray(bits)), jnp.zeros((N_STEP, mjx_env.action_dim)))
+  assert np.asarray(b.invalid).tolist() == [False, True] + [False] * (N_STEP - 2)
 
 
 def test_host_physics_renders_the_same_frames_as_mjx_physics():
