@@ -72,6 +72,7 @@ class Trainer(NamedTuple):
   # (params (S, ...), keys (S, 2), agent step) -> episode returns (S, eval_episodes), MJX only.
   evaluate_seeds: Callable[..., chex.Array]
   episodes_per_chunk: int
+  sharding: Any  # of every seed-stacked state and output (`seed_sharding`)
 
 
 def resolve_seed_update(seed_update: str) -> str:
@@ -274,7 +275,7 @@ def make_train(config: Config) -> Trainer:
                  chunk_seeds=chunk_seeds, act_seeds=act_seeds,
                  pretrain=pretrain_seeds,
                  evaluate_seeds=jax.jit(evaluate_seeds, out_shardings=sharding) if on_mjx else None,
-                 episodes_per_chunk=episodes_per_chunk)
+                 episodes_per_chunk=episodes_per_chunk, sharding=sharding)
 
 
 
@@ -303,8 +304,7 @@ def init_seeds(trainer: Trainer) -> RunState:
   """RunStates of all seeds stacked on a leading axis (sharded over devices when there are several)."""
   config = trainer.config
   keys = jnp.stack([jax.random.PRNGKey(config.seed + i) for i in range(config.num_seeds)])
-  sharding = seed_sharding(config.num_seeds)
-  return jax.jit(trainer.init_seeds, out_shardings=sharding)(keys)
+  return jax.jit(trainer.init_seeds, out_shardings=trainer.sharding)(keys)
 
 
 def eval_keys(config: Config, chunk: int) -> chex.Array:
@@ -353,7 +353,7 @@ class _DmcRunner:
       key, key_reset = jax.random.split(rs.key)
       return rs.replace(key=key, planner=planner.reset(rs.planner, step)), key_reset
 
-    sharding = seed_sharding(config.num_seeds)  # outputs keep the seeds' sharding (see make_train)
+    sharding = trainer.sharding  # outputs keep the seeds' sharding (see make_train)
     self._act = jax.jit(jax.vmap(act, in_axes=(0, 0, None)), donate_argnums=0, out_shardings=sharding)
     self._start = jax.jit(jax.vmap(start_episode, in_axes=(0, None)), donate_argnums=0,
                           out_shardings=sharding)
