@@ -13,15 +13,19 @@ os.environ.setdefault('JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS', '0')
 os.environ.setdefault('JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES', '0')
 
 
-# Tests sharing in-process compiled programs run in one pytest-xdist worker: each file is one group
-# (its module fixtures run once), and the parity tests join test_envs.py, whose compiled resets and steps
-# they reuse. The longest groups go first, so that the two workers finish close together. Without xdist
-# the marks do nothing and only the order of files changes.
+# pytest-xdist groups (the README runs the suite on two workers, `--dist loadgroup`): a test runs in the
+# group its own `xdist_group` mark names, else in its file's, so that the tests sharing a module fixture or
+# in-process compiled programs run in one worker; the parity tests join test_envs.py, whose compiled resets
+# and steps they reuse. The longest groups go first, so that the workers finish close together. Without
+# xdist the marks do nothing and only the order of the files changes.
 _GROUP_OF_FILE = {'test_env_parity': 'test_envs'}
-_LONGEST_FIRST = ('test_train', 'test_envs', 'test_learning', 'test_paper', 'test_render')
+_LONGEST_FIRST = ('test_train', 'test_envs', 'pixel_smoke', 'test_learning', 'test_paper', 'test_render')
 
 
 def _group(item):
+  mark = item.get_closest_marker('xdist_group')
+  if mark is not None:
+    return mark.args[0]
   return _GROUP_OF_FILE.get(item.path.stem, item.path.stem)
 
 
@@ -32,6 +36,7 @@ def _rank(item):
 
 def pytest_collection_modifyitems(items):
   import pytest
-  items.sort(key=_rank)  # stable: each file keeps its own order
+  items.sort(key=_rank)  # stable: the tests of a group keep their order
   for item in items:
-    item.add_marker(pytest.mark.xdist_group(_group(item)))
+    if item.get_closest_marker('xdist_group') is None:
+      item.add_marker(pytest.mark.xdist_group(_group(item)))

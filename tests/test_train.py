@@ -37,6 +37,7 @@ def read_metrics(workdir):
     return [json.loads(line) for line in f]
 
 
+@pytest.mark.xdist_group('pixel_smoke')  # shares no program with the state runs below: its own worker
 @pytest.mark.parametrize('backend', ['mjx', 'dmc'])
 def test_smoke_run_pixels_writes_outputs(tmp_path, backend):
   config = Config(obs='pixels', backend=backend, **TINY)
