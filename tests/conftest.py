@@ -19,7 +19,8 @@ os.environ.setdefault('JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES', '0')
 # and steps they reuse. The longest groups go first, so that the workers finish close together. Without
 # xdist the marks do nothing and only the order of the files changes.
 _GROUP_OF_FILE = {'test_env_parity': 'test_envs'}
-_LONGEST_FIRST = ('test_train', 'test_envs', 'pixel_smoke', 'test_learning', 'test_paper', 'test_render')
+_LONGEST_FIRST = ('test_envs', 'test_train', 'test_agent', 'pixel_smoke', 'test_learning', 'test_render',
+                  'test_planner')  # measured: 788, 685, 416, 336, 185, 122, 81 s (BUILD_NOTES, session 17)
 
 
 def _group(item):
@@ -32,6 +33,11 @@ def _group(item):
 def _rank(item):
   group = _group(item)
   return _LONGEST_FIRST.index(group) if group in _LONGEST_FIRST else len(_LONGEST_FIRST)
+
+
+def pytest_configure(config):
+  # Registered here too, for runs without pytest-xdist (`-p no:xdist`), where the marks only do nothing.
+  config.addinivalue_line('markers', 'xdist_group(name): run in the pytest-xdist worker of group `name`')
 
 
 def pytest_collection_modifyitems(items):
