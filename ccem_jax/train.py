@@ -360,9 +360,13 @@ class _DmcRunner:
     # Donated: the replay inside the state is updated in place instead of copied every step.
     self._learn = jax.jit(trainer.learn_step, donate_argnums=0, out_shardings=sharding)
     self._pretrain = trainer.pretrain
+    # Evaluation: one row per (seed, episode), split over the devices like the seeds. Its planner state
+    # goes back in every step: given XLA's choice of output sharding instead, the second step of the
+    # first evaluation compiled the plan again on several devices.
     plan = jax.vmap(eval_planner.plan, in_axes=(0, 0, 0, 0, None))
-    self._eval_plan = jax.jit(plan)
-    self._eval_init = jax.jit(jax.vmap(lambda _, step: eval_planner.init(step), in_axes=(0, None)))
+    self._eval_plan = jax.jit(plan, out_shardings=sharding)
+    self._eval_init = jax.jit(jax.vmap(lambda _, step: eval_planner.init(step), in_axes=(0, None)),
+                              out_shardings=sharding)
     self.steps_per_episode = config.agent_steps_per_episode
     self.episodes_per_chunk = trainer.episodes_per_chunk
 

@@ -350,3 +350,36 @@ def test_dmc_evaluation_gives_every_episode_its_own_planner_key():
   assert returns.shape == (2, config.eval_episodes) and len(seen) == config.agent_steps_per_episode
   for keys in seen[:3]:
     assert len({tuple(k.ravel()) for k in keys}) == keys.shape[0] == 2 * config.eval_episodes
+
+
+DMC_SHARDED_SCRIPT = r'''
+import json, sys
+import jax, jax.numpy as jnp
+from ccem_jax import train
+from ccem_jax.config import Config
+assert jax.device_count() == 4, jax.device_count()
+config = Config(**json.loads(sys.argv[1]))
+trainer = train.make_train(config)
+runner = train._DmcRunner(trainer)
+states = train.init_seeds(trainer)
+returns = runner.evaluate(states.agent.params, train.eval_keys(config, 0), jnp.int32(0))
+# Every step's planner state took the step before's: one program (the second step compiled it again when
+# the state came back with the sharding XLA chose).
+assert runner._eval_plan._cache_size() == 1, runner._eval_plan._cache_size()
+print(json.dumps(returns.tolist()))
+'''
+
+
+def test_dmc_evaluation_sharded_over_devices_matches_one_device():
+  # The dm_control runner's evaluation with 4 seeds x 2 episodes split over 4 devices: one compiled plan,
+  # and the returns of the same evaluation on one device.
+  config = dict(STATE, backend='dmc', num_seeds=4)
+  env = dict(os.environ, XLA_FLAGS='--xla_force_host_platform_device_count=4', JAX_PLATFORMS='cpu')
+  proc = subprocess.run([sys.executable, '-c', DMC_SHARDED_SCRIPT, json.dumps(config)], check=True,
+                        env=env, cwd=ROOT, capture_output=True, text=True)
+  sharded = json.loads(proc.stdout.strip().splitlines()[-1])
+  trainer = train.make_train(Config(**config))
+  runner = train._DmcRunner(trainer)  # pylint: disable=protected-access
+  states = train.init_seeds(trainer)
+  single = runner.evaluate(states.agent.params, train.eval_keys(trainer.config, 0), jnp.int32(0))
+  np.testing.assert_allclose(sharded, single, rtol=1e-4, atol=1e-3)
