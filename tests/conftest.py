@@ -6,6 +6,8 @@ lets each be compiled once per test run (measured: a tiny training run 69 s cold
 import os
 import tempfile
 
+import pytest
+
 os.environ.setdefault('JAX_PLATFORMS', 'cpu')
 os.environ.setdefault('MUJOCO_GL', 'egl')
 os.environ.setdefault('JAX_COMPILATION_CACHE_DIR', os.path.join(tempfile.gettempdir(), 'ccem_jax_jit_cache'))
@@ -41,7 +43,6 @@ def pytest_configure(config):
 
 
 def pytest_collection_modifyitems(items):
-  import pytest
   items.sort(key=_rank)  # stable: the tests of a group keep their order
   for item in items:
     if item.get_closest_marker('xdist_group') is None:
