@@ -27,6 +27,17 @@ TINY = dict(task='cartpole-swingup', episode_length=160, action_repeat=8, env_st
             mlp_dim=32, enc_dim=32, latent_dim=8, num_channels=4)
 
 
+def run_script(script, *args, env=None, timeout=None):
+  """Runs `python -c script args...` in a fresh process; returns its stdout. A failure fails the test with
+  the script's last stderr lines (its own AssertionError) rather than the whole script."""
+  proc = subprocess.run([sys.executable, '-c', script, *args], cwd=ROOT, capture_output=True, text=True,
+                        env=dict(os.environ, JAX_PLATFORMS='cpu', **(env or {})), timeout=timeout)
+  if proc.returncode:
+    pytest.fail(f'script exited {proc.returncode}:\n' + '\n'.join(proc.stderr.splitlines()[-15:]),
+                pytrace=False)
+  return proc.stdout
+
+
 def read_eval(workdir):
   with open(os.path.join(workdir, 'eval.csv'), newline='') as f:
     return [(int(r['env_step']), int(r['seed']), float(r['return'])) for r in csv.DictReader(f)]
@@ -236,9 +247,10 @@ jax.tree.map(lambda a, b: np.testing.assert_allclose(a[1], b, rtol=1e-6, atol=1e
 def test_init_seeds_of_the_default_size_agent_finishes_and_equals_init():
   # Vmapped, the default-size agent init deadlocked XLA:CPU with 2 seeds (BUILD_NOTES.md, "Known
   # problems"): run in a subprocess so a regression fails on the timeout instead of hanging the suite.
-  subprocess.run([sys.executable, '-c', INIT_SCRIPT], check=True, cwd=ROOT, timeout=300,
-                 env=dict(os.environ, JAX_PLATFORMS='cpu'))
+  run_script(INIT_SCRIPT, timeout=300)
 
+
+FOUR_DEVICES = dict(XLA_FLAGS='--xla_force_host_platform_device_count=4')
 
 SHARDED_SCRIPT = r'''
 import json, sys
@@ -263,10 +275,8 @@ def test_sharded_seeds_match_single_device(tmp_path, runs):
   # Sharded over 4 devices with the seeds' updates mapped (one group per device), against the
   # single-device run with vmapped updates ('auto' on CPU): both the sharding and the two update
   # paths must give the same numbers.
-  env = dict(os.environ, XLA_FLAGS='--xla_force_host_platform_device_count=4', JAX_PLATFORMS='cpu')
   config = dict(STATE, num_seeds=4, seed_update='map')
-  subprocess.run([sys.executable, '-c', SHARDED_SCRIPT, json.dumps(config),
-                  str(tmp_path / 'sharded')], check=True, env=env, cwd=ROOT)
+  run_script(SHARDED_SCRIPT, json.dumps(config), str(tmp_path / 'sharded'), env=FOUR_DEVICES)
   sharded, single = read_eval(tmp_path / 'sharded'), read_eval(runs['four_seeds'])
   assert [r[:2] for r in sharded] == [r[:2] for r in single]
   np.testing.assert_allclose([r[2] for r in sharded], [r[2] for r in single], rtol=1e-4, atol=1e-3)
@@ -374,10 +384,8 @@ def test_dmc_evaluation_sharded_over_devices_matches_one_device():
   # The dm_control runner's evaluation with 4 seeds x 2 episodes split over 4 devices: one compiled plan,
   # and the returns of the same evaluation on one device.
   config = dict(STATE, backend='dmc', num_seeds=4)
-  env = dict(os.environ, XLA_FLAGS='--xla_force_host_platform_device_count=4', JAX_PLATFORMS='cpu')
-  proc = subprocess.run([sys.executable, '-c', DMC_SHARDED_SCRIPT, json.dumps(config)], check=True,
-                        env=env, cwd=ROOT, capture_output=True, text=True)
-  sharded = json.loads(proc.stdout.strip().splitlines()[-1])
+  stdout = run_script(DMC_SHARDED_SCRIPT, json.dumps(config), env=FOUR_DEVICES)
+  sharded = json.loads(stdout.strip().splitlines()[-1])
   trainer = train.make_train(Config(**config))
   runner = train._DmcRunner(trainer)  # pylint: disable=protected-access
   states = train.init_seeds(trainer)
