@@ -1,7 +1,8 @@
 #!/bin/bash
 # The GPU measurements still open, for one device command, in order of need (a short DEADLINE drops the last):
 # update with per-loss vs shared encoder Adam (#5), the dm_control backend end to end with 1 and 5 seeds (#4),
-# the update with bfloat16 convs (#5), every lax.scan rolled vs unrolled (probes/scan_unroll.py). Run after the tool's wheel prefix:
+# the update with bfloat16 convs (#5), every lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's nested jits are inlined
+# on the GPU (probes/nested_jit_inlined.py). Run after the tool's wheel prefix:
 #   DEADLINE=540 bash experiments/device_bench.sh
 # DEADLINE (s) bounds the whole script; a step starts only with 30 s left and is cut at its own cap or the
 # deadline. Out: $OUT/bench.txt (log, printed tables) and one JSON of rows per benchmark step (5 files).
@@ -30,4 +31,5 @@ step update_bf16 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encod
 P="python3 experiments/probes/scan_unroll.py"
 step scan_rolled 90 $P --unroll=false
 step scan_unrolled 90 $P --unroll=true
+step nested_jit 60 python3 experiments/probes/nested_jit_inlined.py
 echo "== done $(date -u +%H:%M:%S), $(left) s of DEADLINE left" >> $LOG
