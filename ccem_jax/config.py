@@ -52,6 +52,21 @@ VARIANTS: dict[str, dict[str, object]] = {
     'tdmpc': dict(planner='tdmpc', contrastive=False, target_encoder_every=2),
 }
 
+# Named settings of experiments/train.py's `--preset` (explicit flags and `--set` win over them).
+PRESETS: dict[str, dict[str, object]] = {
+    # Tiny networks, short episodes, a few hundred steps: the whole pipeline on a CPU, mostly compilation.
+    'smoke': dict(episode_length=200, env_steps=800, eval_every=400, eval_episodes=2, seed_steps=25,
+                  horizon=3, horizon_schedule_steps=50, std_schedule_steps=50, num_samples=32,
+                  num_elites=8, iterations=2, batch_size=16, mlp_dim=64, enc_dim=64, latent_dim=16,
+                  num_channels=8, action_repeat=8),
+    # Learning on a CPU: from states, narrower MLPs (128), 500 seed steps and shorter schedules; on
+    # cartpole-swingup well above a random policy at 10k env steps (tests/test_learning.py).
+    'cpu_state': dict(obs='state', env_steps=20_000, eval_every=5000, eval_episodes=5, seed_steps=500,
+                      horizon=5, horizon_schedule_steps=1000, std_schedule_steps=2000, num_samples=256,
+                      num_elites=32, iterations=4, batch_size=128, mlp_dim=128, latent_dim=32,
+                      enc_dim=128),
+}
+
 
 def _require(ok: bool, field: str, value, allowed: str) -> None:
   if not ok:

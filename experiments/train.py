@@ -2,6 +2,7 @@ r"""Train TD-MPC + CCEM from the command line.
 
   python experiments/train.py --task=cartpole-swingup --workdir=runs/cartpole
   python experiments/train.py --preset=smoke --workdir=/tmp/smoke          # 2-5 min on CPU, mostly compile
+  python experiments/train.py --preset=cpu_state --workdir=/tmp/state      # learns from states, ~4 min on CPU
   python experiments/train.py --num_seeds=5 --planner=tdmpc --nocontrastive # the TD-MPC baseline, 5 seeds
 
 Flags map onto ccem_jax.config.Config; every value is checked before any work starts. Results land in
@@ -32,7 +33,8 @@ _EVAL_EVERY = flags.DEFINE_integer('eval_every', None, 'Environment steps betwee
 _EVAL_EPISODES = flags.DEFINE_integer('eval_episodes', None, 'Episodes per evaluation (10).')
 _WORKDIR = flags.DEFINE_string('workdir', None, 'Output folder (created).')
 _RESUME = flags.DEFINE_bool('resume', False, 'Continue the run in --workdir from its last checkpoint.')
-_PRESET = flags.DEFINE_string('preset', None, f'Named settings: {", ".join(("smoke",))}.')
+_PRESET = flags.DEFINE_string('preset', None, f'Named settings (ccem_jax.config.PRESETS): '
+                              f'{", ".join(config_lib.PRESETS)}; flags given win over them.')
 _VIDEO = flags.DEFINE_bool('video', False, 'Record one evaluation episode as <workdir>/video_<step>.gif.')
 _OVERRIDE = flags.DEFINE_multi_string('set', [], 'Any other Config field, as name=value.')
 _CACHE_DIR = flags.DEFINE_string(
@@ -42,14 +44,10 @@ _CACHE_DIR = flags.DEFINE_string(
 _TIME_LIMIT = flags.DEFINE_float('time_limit_s', None, 'Start no evaluation period that would end after '
                                  'this many seconds; stop at the last checkpoint (continue with --resume).')
 
-# `--preset=smoke`: a tiny network, short episodes and a few hundred steps. Measured on the 2-core CPU, most of it
-# compilation: 139 s (2026-12-12); 184 s with a warm compilation cache, 280 s cold (2026-12-16, a slower machine).
-PRESETS = {
-    'smoke': dict(episode_length=200, env_steps=800, eval_every=400, eval_episodes=2, seed_steps=25,
-                  horizon=3, horizon_schedule_steps=50, std_schedule_steps=50, num_samples=32,
-                  num_elites=8, iterations=2, batch_size=16, mlp_dim=64, enc_dim=64, latent_dim=16,
-                  num_channels=8, action_repeat=8),
-}
+# `--preset` (ccem_jax.config.PRESETS) measured on the 2-core CPU: smoke, most of it compilation, 139 s
+# (2026-12-12), 184 s with a warm compilation cache, 280 s cold (2026-12-16, a slower machine); cpu_state
+# 4 min 2 s cold, cartpole-swingup 133 / 652 / 641 / 702 at 5k / 10k / 15k / 20k env steps (2026-12-17).
+PRESETS = config_lib.PRESETS
 
 
 def build_config() -> config_lib.Config:
@@ -59,13 +57,12 @@ def build_config() -> config_lib.Config:
     if _PRESET.value not in PRESETS:
       raise ValueError(f'invalid preset={_PRESET.value!r}: allowed {", ".join(PRESETS)}')
     kwargs.update(PRESETS[_PRESET.value])
-  kwargs.update(task=_TASK.value, backend=_BACKEND.value, physics=_PHYSICS.value, obs=_OBS.value,
-                planner=_PLANNER.value, contrastive=_CONTRASTIVE.value, intrinsic=_INTRINSIC.value,
-                num_seeds=_NUM_SEEDS.value, seed=_SEED.value)
-  for flag, name in ((_ENV_STEPS, 'env_steps'), (_EVAL_EVERY, 'eval_every'),
-                     (_EVAL_EPISODES, 'eval_episodes')):
-    if flag.value is not None:
-      kwargs[name] = flag.value
+  for flag in (_TASK, _BACKEND, _PHYSICS, _OBS, _PLANNER, _CONTRASTIVE, _INTRINSIC, _NUM_SEEDS, _SEED,
+               _ENV_STEPS, _EVAL_EVERY, _EVAL_EPISODES):
+    # A flag given wins over the preset; an unset flag's default applies only where the preset is silent
+    # (None defaults leave the field to Config).
+    if flag.present or (flag.name not in kwargs and flag.value is not None):
+      kwargs[flag.name] = flag.value
   kwargs.update(config_lib.parse_override(text) for text in _OVERRIDE.value)
   return config_lib.Config(**kwargs)
 

@@ -5,21 +5,20 @@ per-episode std of about 66 on this task (measured over 20 episodes; the test me
 the agent's 5-episode evaluation mean to exceed the random mean by 250, i.e. by about 4 per-episode stds and
 8 stds of a 5-episode mean: a random or broken agent cannot pass by luck. With this config the agent reached
 689 (seed 0, the test's) and 531 (seed 1) at 10k env steps (CPU, 2026-12-16), so the margin also leaves room
-for seed-to-seed spread. mlp_dim is 128, not the paper's 512 (or 256 as before): the planner's Q heads and the
-update's MLPs then cost 38 and 37 ms per call here instead of 71 and 81 ms (`benchmark.py --obs=state`, whose
-plan row plans 6 actions), which cut the test's run from about 220 s to 114-184 s on a 2-core CPU.
+for seed-to-seed spread. The config is the CLI's `--preset=cpu_state` (ccem_jax/config.py) cut to 10k env
+steps. Its mlp_dim is 128, not the paper's 512 (or 256 as before): the planner's Q heads and the update's
+MLPs then cost 38 and 37 ms per call here instead of 71 and 81 ms (`benchmark.py --obs=state`, whose plan
+row plans 6 actions), which cut the test's run from about 220 s to 114-184 s on a 2-core CPU.
 """
 import jax
 import jax.numpy as jnp
 
 from ccem_jax import envs, train
-from ccem_jax.config import Config
+from ccem_jax.config import PRESETS, Config
 
-# 500 seed steps (4000 env steps) of random actions, then 750 agent steps of planning and learning.
-LEARN = dict(task='cartpole-swingup', obs='state', env_steps=10_000, eval_every=10_000, eval_episodes=5,
-             seed_steps=500, horizon=5, horizon_schedule_steps=1000, std_schedule_steps=2000,
-             num_samples=256, num_elites=32, iterations=4, batch_size=128, mlp_dim=128, latent_dim=32,
-             enc_dim=128)
+# The CLI's `--preset=cpu_state` cut to 10k env steps: 500 seed steps (4000 env steps) of random actions,
+# then 750 agent steps of planning and learning.
+LEARN = dict(PRESETS['cpu_state'], task='cartpole-swingup', env_steps=10_000, eval_every=10_000)
 MARGIN = 250.0
 
 

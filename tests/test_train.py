@@ -300,6 +300,29 @@ def test_bad_flags_exit_with_one_line_and_write_nothing(tmp_path, args, message)
   assert not workdir.exists()
 
 
+BUILD_CONFIG_SCRIPT = r'''
+import dataclasses, json, sys
+sys.path.insert(0, 'experiments')
+import train
+train.flags.FLAGS(['train.py'] + sys.argv[1:])
+print(json.dumps(dataclasses.asdict(train.build_config())))
+'''
+
+
+@pytest.mark.parametrize('args, expected', [
+    (['--preset=cpu_state'], dict(obs='state', mlp_dim=128, env_steps=20_000, task='cartpole-swingup')),
+    # A flag given wins over the preset, also when it names the flag's default; --set wins over both.
+    (['--preset=cpu_state', '--obs=pixels', '--env_steps=100000', '--task=reacher-easy', '--set=mlp_dim=64'],
+     dict(obs='pixels', mlp_dim=64, env_steps=100_000, task='reacher-easy', eval_every=5000)),
+    (['--preset=smoke', '--num_seeds=3', '--nocontrastive'],
+     dict(obs='pixels', env_steps=800, num_seeds=3, contrastive=False, intrinsic=None)),
+    ([], dict(obs='pixels', mlp_dim=512, env_steps=100_000, eval_every=10_000, intrinsic=None)),
+])
+def test_preset_then_given_flags_then_set(args, expected):
+  config = json.loads(run_script(BUILD_CONFIG_SCRIPT, *args).strip().splitlines()[-1])
+  assert {name: config[name] for name in expected} == expected
+
+
 def test_compilation_cache_dir_that_is_a_file_is_rejected(tmp_path):
   path = tmp_path / 'file'
   path.write_text('x')
