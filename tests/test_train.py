@@ -289,6 +289,7 @@ def test_sharded_seeds_match_single_device(tmp_path, runs):
     (['--backend=brax'], "invalid backend='brax'"),
     (['--planner=mppi'], "invalid planner='mppi'"),
     (['--physics=warp'], "invalid physics='warp'"),
+    (['--preset=fast'], "invalid preset='fast': allowed smoke, cpu_state"),
 ])
 def test_bad_flags_exit_with_one_line_and_write_nothing(tmp_path, args, message):
   workdir = tmp_path / 'run'
