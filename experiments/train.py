@@ -47,16 +47,15 @@ _TIME_LIMIT = flags.DEFINE_float('time_limit_s', None, 'Start no evaluation peri
 # `--preset` (ccem_jax.config.PRESETS) measured on the 2-core CPU: smoke, most of it compilation, 139 s
 # (2026-12-12), 184 s with a warm compilation cache, 280 s cold (2026-12-16, a slower machine); cpu_state
 # 4 min 2 s cold, cartpole-swingup 133 / 652 / 641 / 702 at 5k / 10k / 15k / 20k env steps (2026-12-17).
-PRESETS = config_lib.PRESETS
 
 
 def build_config() -> config_lib.Config:
   """Maps the flags (preset first, then explicit flags, then --set) onto a validated Config."""
   kwargs = {}
   if _PRESET.value is not None:
-    if _PRESET.value not in PRESETS:
-      raise ValueError(f'invalid preset={_PRESET.value!r}: allowed {", ".join(PRESETS)}')
-    kwargs.update(PRESETS[_PRESET.value])
+    if _PRESET.value not in config_lib.PRESETS:
+      raise ValueError(f'invalid preset={_PRESET.value!r}: allowed {", ".join(config_lib.PRESETS)}')
+    kwargs.update(config_lib.PRESETS[_PRESET.value])
   for flag in (_TASK, _BACKEND, _PHYSICS, _OBS, _PLANNER, _CONTRASTIVE, _INTRINSIC, _NUM_SEEDS, _SEED,
                _ENV_STEPS, _EVAL_EVERY, _EVAL_EPISODES):
     # A flag given wins over the preset; an unset flag's default applies only where the preset is silent
