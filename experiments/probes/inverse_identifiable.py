@@ -6,19 +6,19 @@ Why: the ICM inverse model (Eq. 2, trained through Eq. 9) predicts a_t from (h(o
 the per-loss Adams its gradient moves the shared encoder at its own full rate. Where a_t is only partly
 recoverable from the transition, Eq. 2 keeps a large loss and a large gradient however good the encoder is.
 This fits an MLP (2 x 256 ELU, tanh out, Adam 3e-4, batch 256) from the *true* states of dm_control,
-standardised, to a_t on uniform random actions held for the task's action repeat, and prints the held-out
-loss of Eq. 2 (sum over action dims) beside predicting 0. It bounds what any encoder could reach on random
+standardised (the dm_control backend's state observations), to a_t on uniform random actions held for
+the task's action repeat, and prints the held-out loss of Eq. 2 (sum over action dims) beside predicting 0. It bounds what any encoder could reach on random
 data; nothing here is used by the library. Result: BUILD_NOTES.md ("walker-walk from states").
 """
 from absl import app
 from absl import flags
-from dm_control import suite
 import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
 from ccem_jax.config import TASKS
+from ccem_jax.envs import make_env
 
 _TASKS = flags.DEFINE_list('tasks', list(TASKS), 'Tasks.')
 _TRANSITIONS = flags.DEFINE_integer('transitions', 10_000, 'Random agent steps collected (80% to fit).')
@@ -27,21 +27,16 @@ _UPDATES = flags.DEFINE_integer('updates', 4000, 'Adam steps.')
 
 def collect(task: str, n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
   """n transitions of uniform random actions: inputs [s_t ; s_{t+1}] (n, 2S) and actions (n, A)."""
-  spec = TASKS[task]
-  env = suite.load(spec.domain, spec.task, task_kwargs={'random': seed})
+  env = make_env(task, backend='dmc', obs='state', seed=seed)
   rng = np.random.default_rng(seed)
-  flat = lambda ts: np.concatenate([np.ravel(v) for v in ts.observation.values()])
-  ts = env.reset()
+  state = env.reset()
   inputs, actions = [], []
   for _ in range(n):
-    s = flat(ts)
-    a = rng.uniform(-1.0, 1.0, env.action_spec().shape)
-    for _ in range(spec.action_repeat):
-      ts = env.step(a)
-    inputs.append(np.concatenate([s, flat(ts)]))
+    a = rng.uniform(-1.0, 1.0, env.action_dim).astype(np.float32)
+    next_state = env.step(state, a)
+    inputs.append(np.concatenate([state.obs, next_state.obs]))
     actions.append(a)
-    if ts.last():
-      ts = env.reset()
+    state = env.reset() if next_state.done else next_state
   return np.asarray(inputs, np.float32), np.asarray(actions, np.float32)
 
 
