@@ -14,8 +14,9 @@ seed (`seed_update='map'`, the default on GPU): a convolution vmapped over per-s
 convolution, which on an H100 made 5 seeds' pixel updates 7.5x slower than running them one by one.
 
 Schedule (TD-MPC's counts): uniform random actions for the first `seed_steps` agent steps; at the start of the
-first episode after them, `seed_steps` updates at once (TD-MPC runs them after that episode, BUILD_NOTES.md);
-from then on one update per agent step.
+first episode after them, `seed_steps` updates at once and none during that episode (TD-MPC runs them after
+it, BUILD_NOTES.md); from the next episode on, one update per agent step. Every episode is thus planned after
+as many updates as TD-MPC's.
 """
 from __future__ import annotations
 
@@ -220,7 +221,7 @@ def make_train(config: Config) -> Trainer:
     first_learning_episode = (ep_start >= config.seed_steps) & (
         ep_start - steps_per_episode < config.seed_steps)
     rss = jax.lax.cond(first_learning_episode, pretrain, lambda rss: rss, rss)
-    learning = ep_start >= config.seed_steps
+    learning = (ep_start >= config.seed_steps) & ~first_learning_episode
 
     def step_fn(rss, t):
       step = ep_start + t
@@ -376,10 +377,11 @@ class _DmcRunner:
     for e in range(self.episodes_per_chunk):
       ep_start = start_step + e * T
       states, key_reset = self._start(states, ep_start)
-      if ep_start >= config.seed_steps and ep_start - T < config.seed_steps:
+      first_learning_episode = ep_start >= config.seed_steps and ep_start - T < config.seed_steps
+      if first_learning_episode:
         states = self._pretrain(states)
       env_states = [env.reset(k) for env, k in zip(self.envs, np.asarray(key_reset))]
-      learning = jnp.asarray(ep_start >= config.seed_steps)
+      learning = jnp.asarray(ep_start >= config.seed_steps and not first_learning_episode)
       episode = []
       for t in range(T):
         obs = np.stack([s.obs for s in env_states])
@@ -471,12 +473,13 @@ def checkpointed(states: RunState) -> dict:
 
 def chunk_schedule(config: Config, chunk: int) -> tuple[np.ndarray, np.ndarray]:
   """(episodes,) bool masks of evaluation period `chunk`, the schedule of `make_train`'s chunk on the host:
-  the episode learns (one update per agent step); it is the first to learn (`seed_steps` updates first)."""
+  the episode updates once per agent step; it is the first after the seed phase (`seed_steps` updates at
+  its start, none during it)."""
   per_episode = config.agent_steps_per_episode
   episodes = config.eval_every // config.episode_length
   ep_start = (chunk * episodes + np.arange(episodes)) * per_episode
-  learning = ep_start >= config.seed_steps
-  return learning, learning & (ep_start - per_episode < config.seed_steps)
+  first = (ep_start >= config.seed_steps) & (ep_start - per_episode < config.seed_steps)
+  return (ep_start >= config.seed_steps) & ~first, first
 
 
 def chunk_updates(config: Config, chunk: int) -> int:

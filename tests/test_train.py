@@ -152,33 +152,36 @@ def test_time_limit_stops_at_a_checkpoint_and_resume_finishes_the_same_run(tmp_p
 
 def test_chunk_updates_follows_the_seed_phase_schedule():
   # Cartpole: 125 agent steps per episode, 10 episodes (1250 agent steps) per period, seed phase 5000 agent
-  # steps = periods 0-3; period 4 runs the 5000 updates at once plus one per agent step.
+  # steps = periods 0-3; period 4 runs the 5000 updates at once, none in its first episode (TD-MPC's count:
+  # seed_steps updates after that episode instead of T) and one per agent step in its other 9.
   config = Config(task='cartpole-swingup')
-  assert [train.chunk_updates(config, c) for c in range(6)] == [0, 0, 0, 0, 6250, 1250]
-  # TINY: 20 agent steps per episode, 2 per period, seed phase 20: learning starts with episode 1.
-  assert [train.chunk_updates(Config(**TINY), c) for c in range(2)] == [40, 40]
+  assert [train.chunk_updates(config, c) for c in range(6)] == [0, 0, 0, 0, 5000 + 9 * 125, 1250]
+  # TD-MPC's total by 100k env steps: seed_steps once, then T after each of the 100 - 40 - 1 later episodes.
+  assert sum(train.chunk_updates(config, c) for c in range(10)) == 5000 + 59 * 125
+  # TINY: 20 agent steps per episode, 2 per period, seed phase 20: episode 1 pre-trains, 2 and 3 learn.
+  assert [train.chunk_updates(Config(**TINY), c) for c in range(2)] == [20, 40]
 
 
 def test_time_limit_defers_a_period_with_more_updates_to_the_next_call():
   # The decision of train_and_evaluate (a time-limited call that stops is tested above with a real run).
-  # seed_steps=40: period 0 is all seed phase (no updates), period 1 starts learning (80 updates), so its
+  # seed_steps=40: period 0 is all seed phase (no updates), period 1 starts learning (60 updates), so its
   # pace is unknown and it waits for the next call however much time is left; period 2 then runs 40.
   config = Config(**{**STATE, 'env_steps': 960, 'seed_steps': 40})
-  assert [train.chunk_updates(config, c) for c in range(3)] == [0, 80, 40]
+  assert [train.chunk_updates(config, c) for c in range(3)] == [0, 60, 40]
   assert not train.starts_in_time(config, 1, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=1e6)
   assert train.starts_in_time(config, 2, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=1e6)
   # The pace rule: a period is started only if it would end inside the limit.
   assert train.starts_in_time(config, 2, elapsed_s=5.0, last_chunk_s=5.0, time_limit_s=10.0)
   assert not train.starts_in_time(config, 2, elapsed_s=5.0, last_chunk_s=5.1, time_limit_s=10.0)
-  # Given an estimate of one update (of one seed), period 1 is started if its 80 extra updates fit:
-  # 1 + 1 + 80 * 0.1 = 10 s.
-  assert train.starts_in_time(config, 1, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=10.0, update_s=0.1)
-  assert not train.starts_in_time(config, 1, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=9.9,
+  # Given an estimate of one update (of one seed), period 1 is started if its 60 extra updates fit:
+  # 1 + 1 + 60 * 0.1 = 8 s.
+  assert train.starts_in_time(config, 1, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=8.0, update_s=0.1)
+  assert not train.starts_in_time(config, 1, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=7.9,
                                   update_s=0.1)
-  # ... counted for every seed: with 2 seeds the same period needs 18 s.
+  # ... counted for every seed: with 2 seeds the same period needs 14 s.
   two = Config(**{**STATE, 'env_steps': 960, 'seed_steps': 40, 'num_seeds': 2})
-  assert not train.starts_in_time(two, 1, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=17.9, update_s=0.1)
-  assert train.starts_in_time(two, 1, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=18.0, update_s=0.1)
+  assert not train.starts_in_time(two, 1, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=13.9, update_s=0.1)
+  assert train.starts_in_time(two, 1, elapsed_s=1.0, last_chunk_s=1.0, time_limit_s=14.0, update_s=0.1)
 
 
 def test_unfinished_checkpoint_write_leaves_previous_usable(tmp_path, runs):
