@@ -62,6 +62,12 @@ def test_smoke_run_pixels_writes_outputs(tmp_path, backend):
   # Updates start after 20 seed steps (the first of 2 episodes of 20 agent steps): losses are logged.
   assert np.isfinite(metrics[-1]['total']) and 'planner_std' in metrics[-1]
   assert Checkpointer(str(tmp_path)).latest_step() == 2
+  # TD-MPC's update count: 20 pre-training updates before episode 1 and none during it, 20 in each of
+  # episodes 2 and 3 (train.chunk_updates); one more episode of updates was a bug until session 20.
+  restored, _ = Checkpointer(str(tmp_path)).restore(2, train.checkpointed(train.init_seeds(
+      train.make_train(config))), config)
+  expected = sum(train.chunk_updates(config, c) for c in range(2))
+  assert expected == 60 and np.asarray(restored['agent'].update_step).tolist() == [expected]
   from PIL import Image
   with Image.open(tmp_path / 'video_640.gif') as gif:  # reset + 20 agent steps (PIL merges repeats)
     assert 1 < gif.n_frames <= 21 and gif.size == (84, 84)
@@ -232,8 +238,14 @@ def test_seed_i_of_n_seed_run_equals_single_seed_run(runs):
   np.testing.assert_allclose([r for _, r in seed1], [r for _, r in single], rtol=1e-4, atol=1e-3)
   m_four = [m for m in read_metrics(runs['four_seeds']) if m['seed'] == 1]
   m_one = read_metrics(runs['seed1'])
+  assert len(m_four) == len(m_one) == 2
+  # The first period's only learning episode pre-trains (no per-step updates): no losses logged; the
+  # second logs them. Every logged value but the speed matches.
+  assert 'total' not in m_one[0] and 'total' in m_one[1]
   for a, b in zip(m_four, m_one):
-    np.testing.assert_allclose(a['total'], b['total'], rtol=1e-4, atol=1e-5)
+    assert a.keys() == b.keys()
+    for name in a.keys() - {'env_steps_per_s'}:
+      np.testing.assert_allclose(a[name], b[name], rtol=1e-4, atol=1e-5, err_msg=name)
 
 
 INIT_SCRIPT = r'''
