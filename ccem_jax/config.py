@@ -261,6 +261,13 @@ class Config:
     _require(self.seed_steps >= self.agent_steps_per_episode, 'seed_steps', self.seed_steps,
              f'>= one episode ({self.agent_steps_per_episode} agent steps): updates sample complete '
              'episodes only')
+    _require(self.horizon <= self.agent_steps_per_episode, 'horizon', self.horizon,
+             f'<= agent steps per episode ({self.agent_steps_per_episode}): slices never cross an episode')
+    _require(self.buffer_capacity >= 2 * self.agent_steps_per_episode, 'buffer_capacity',
+             self.buffer_capacity, f'>= two episodes ({2 * self.agent_steps_per_episode} agent steps): the '
+             'episode being written is never sampled')
+    _require(self.frame_stack == 3, 'frame_stack', self.frame_stack,
+             '3 (the environments stack 3 frames, ccem_jax/envs/base.py FRAME_STACK)')
     _require(self.eval_every % self.episode_length == 0, 'eval_every', self.eval_every,
              f'a multiple of episode_length ({self.episode_length})')
     _require(self.env_steps % self.eval_every == 0, 'env_steps', self.env_steps,

@@ -23,20 +23,25 @@ class RunLogger:
     self._start = time.time()
 
   def truncate_after(self, env_step: int) -> None:
-    """Drops rows written after `env_step` (by a run killed after its last checkpoint)."""
+    """Drops rows written after `env_step` (by a run killed after its last checkpoint, or before its first:
+    `env_step` 0), and a last line left half-written by a kill. Each file is replaced whole (written to a
+    temporary file, then renamed), so a kill during this leaves it as it was."""
     if os.path.exists(self.eval_path):
       with open(self.eval_path, newline='') as f:
-        rows = [r for r in csv.DictReader(f) if int(r['env_step']) <= env_step]
-      self._write_eval(rows, mode='w')
+        rows = [r for r in csv.DictReader(f) if _complete_eval_row(r) and int(r['env_step']) <= env_step]
+      self._write_eval(rows, path=self.eval_path + '.tmp', mode='w')
+      os.replace(self.eval_path + '.tmp', self.eval_path)
     if os.path.exists(self.metrics_path):
       with open(self.metrics_path) as f:
-        lines = [l for l in f if l.strip() and json.loads(l)['env_step'] <= env_step]
-      with open(self.metrics_path, 'w') as f:
+        lines = [l for l in f if (row := _json_row(l)) is not None and row['env_step'] <= env_step]
+      with open(self.metrics_path + '.tmp', 'w') as f:
         f.writelines(lines)
+      os.replace(self.metrics_path + '.tmp', self.metrics_path)
 
-  def _write_eval(self, rows: Iterable[Mapping], mode: str = 'a') -> None:
-    new = mode == 'w' or not os.path.exists(self.eval_path)
-    with open(self.eval_path, mode, newline='') as f:
+  def _write_eval(self, rows: Iterable[Mapping], path: str | None = None, mode: str = 'a') -> None:
+    path = path or self.eval_path
+    new = mode == 'w' or not os.path.exists(path)
+    with open(path, mode, newline='') as f:
       writer = csv.DictWriter(f, fieldnames=EVAL_COLUMNS)
       if new:
         writer.writeheader()
@@ -70,6 +75,24 @@ class RunLogger:
     """One line of text on its own line."""
     self._stream.write(('\n' if self._stream.isatty() else '') + text + '\n')
     self._stream.flush()
+
+
+def _complete_eval_row(row: Mapping) -> bool:
+  """Whether a row of eval.csv was written whole (a kill mid-write leaves a short last line)."""
+  try:
+    int(row['env_step']), int(row['seed']), float(row['return']), float(row['wall_time'])
+  except (TypeError, ValueError, KeyError):
+    return False
+  return True
+
+
+def _json_row(line: str) -> dict | None:
+  """A line of metrics.jsonl as a dict; None for a blank or half-written line."""
+  try:
+    row = json.loads(line)
+  except json.JSONDecodeError:
+    return None
+  return row if isinstance(row, dict) and 'env_step' in row and line.endswith('\n') else None
 
 
 def _jsonable(v):

@@ -314,6 +314,13 @@ def eval_keys(config: Config, chunk: int) -> chex.Array:
                     for i in range(config.num_seeds)])
 
 
+@jax.jit
+def finite_per_seed(params) -> jax.Array:
+  """(S,) whether every parameter of each seed of a seed-stacked tree is finite."""
+  return jnp.stack([jnp.all(jnp.isfinite(x.reshape(x.shape[0], -1)), axis=1)
+                    for x in jax.tree.leaves(params)]).all(axis=0)
+
+
 def summarize_chunk(config: Config, metrics: dict, learning: np.ndarray) -> list[dict]:
   """Per-seed summaries of a chunk's per-step metrics (S, episodes, T): means over learning steps."""
   rows = []
@@ -387,6 +394,10 @@ class _DmcRunner:
         obs = np.stack([s.obs for s in env_states])
         states, action = self._act(states, obs, ep_start + t)
         action_np = np.asarray(action)
+        nonfinite = ~np.isfinite(action_np).all(axis=-1)
+        if nonfinite.any():  # dm_control would raise ValueError; the driver names the last checkpoint
+          seeds = [config.seed + i for i in np.flatnonzero(nonfinite)]
+          raise DivergenceError(f'non-finite action for seed(s) {seeds} at agent step {ep_start + t}')
         env_states = [env.step(s, a) for env, s, a in zip(self.envs, env_states, action_np)]
         obs_tp1 = np.stack([s.obs for s in env_states])
         reward = np.asarray([s.reward for s in env_states], np.float32)
@@ -518,6 +529,7 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
   Returns the evaluation rows written. Raises DivergenceError on a non-finite loss (no checkpoint of the
   diverged chunk is written) and checkpoint.CheckpointError for an unusable checkpoint on resume.
   """
+  call_start = time.time()  # `time_limit_s` counts from here: setup and compilation included
   from ccem_jax.checkpoint import Checkpointer, config_dict  # orbax import is slow; only the driver needs it
   from ccem_jax.logger import RunLogger
   os.makedirs(workdir, exist_ok=True)
@@ -537,6 +549,7 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
     states = states.replace(**saved)
     chunks_done = int(meta['chunks_done'])
     wall_offset = float(meta.get('wall_s', 0.0))
+  if resume:  # rows of a period whose checkpoint was not written (also before the first checkpoint)
     logger.truncate_after(chunks_done * config.eval_every)
   if config.backend == 'mjx':
     run_chunk, evaluate = trainer.chunk_seeds, trainer.evaluate_seeds
@@ -553,23 +566,30 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
   for c in range(chunks_done, num_chunks):
     t0 = time.time()
     if time_limit_s is not None and c > chunks_done and not starts_in_time(
-        config, c, t0 - wall_start, last_chunk_s, time_limit_s, update_s):
+        config, c, t0 - call_start, last_chunk_s, time_limit_s, update_s):
       logger.message(f'time limit: stopped after env step {c * config.eval_every} of {config.env_steps}; '
                      f'continue with --resume')
       stopped_early = True
       break
     start_step = c * steps_per_chunk
-    states, metrics = run_chunk(states, jnp.int32(start_step))
+    env_step = (c + 1) * config.eval_every
+    last_good = f'the last good checkpoint is {ckpt.path(ckpt.latest_step()) if ckpt.latest_step() else "none"}'
+    try:
+      states, metrics = run_chunk(states, jnp.int32(start_step))
+    except DivergenceError as e:  # the dm_control runner's non-finite action
+      raise DivergenceError(f'{e} before env step {env_step}; {last_good}') from None
     metrics = jax.device_get(metrics)
     summaries = summarize_chunk(config, metrics, chunk_schedule(config, c)[0])
-    bad = [s for s, row in zip(seeds, summaries) if not all(np.isfinite(list(row.values())))]
-    env_step = (c + 1) * config.eval_every
+    # The parameters too: a period whose only updates are the pre-training logs no losses, and a planner
+    # with non-finite parameters still returns finite actions (TD-MPC's nan_to_num of the scores).
+    params_ok = np.asarray(finite_per_seed(states.agent.params))
+    bad = [s for s, row, ok in zip(seeds, summaries, params_ok)
+           if not ok or not all(np.isfinite(list(row.values())))]
     invalid = [s for s, row in zip(seeds, summaries) if row['env_invalid'] > 0]
     if bad or invalid:
       raise DivergenceError(
-          f'non-finite {"loss" if bad else "action or physics state"} for seed(s) {bad or invalid} '
-          f'before env step {env_step}; the last good checkpoint is '
-          f'{ckpt.path(ckpt.latest_step()) if ckpt.latest_step() else "none"}')
+          f'non-finite {"loss or parameters" if bad else "action or physics state"} for seed(s) '
+          f'{bad or invalid} before env step {env_step}; {last_good}')
     end_step = start_step + steps_per_chunk
     returns = np.asarray(evaluate(states.agent.params, eval_keys(config, c), jnp.int32(end_step)))
     wall = time.time() - wall_start + wall_offset

@@ -105,6 +105,10 @@ def main(argv):
   from ccem_jax import train  # heavy imports only once the flags are known to be good
   from ccem_jax.checkpoint import CheckpointError
   try:
+    train.seed_sharding(config.num_seeds)  # on several devices num_seeds must split over them
+  except ValueError as e:
+    sys.exit(f'error: {e}')
+  try:
     train.train_and_evaluate(config, _WORKDIR.value, resume=_RESUME.value, video=_VIDEO.value,
                              time_limit_s=_TIME_LIMIT.value)
   except (train.DivergenceError, CheckpointError) as e:

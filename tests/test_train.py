@@ -376,10 +376,46 @@ def test_divergence_stops_with_message_and_keeps_last_good_checkpoint(tmp_path, 
     return trainer._replace(chunk_seeds=chunk_seeds)
 
   monkeypatch.setattr(train, 'make_train', poisoned_make_train)
-  with pytest.raises(train.DivergenceError, match=r'non-finite loss for seed\(s\) \[0\].*checkpoints/1'):
+  with pytest.raises(train.DivergenceError,
+                     match=r'non-finite loss or parameters for seed\(s\) \[0\].*checkpoints/1'):
     train.train_and_evaluate(Config(**STATE), str(tmp_path))
   assert Checkpointer(str(tmp_path)).latest_step() == 1
   assert [row[0] for row in read_eval(tmp_path)] == [320]
+
+
+def test_divergence_in_a_period_without_logged_losses_is_caught(tmp_path, monkeypatch):
+  # STATE's first period learns only by pre-training (no per-step updates, so no losses are logged), and
+  # a planner with NaN parameters still acts finitely: the parameters themselves are checked. The
+  # parameters go NaN in that period; nothing of the period is written.
+  real_make_train = train.make_train
+
+  def poisoned_make_train(config):
+    trainer = real_make_train(config)
+
+    def chunk_seeds(states, start_step):
+      states, metrics = trainer.chunk_seeds(states, start_step)
+      params = jax.tree.map(lambda x: x * jnp.nan, states.agent.params)
+      return states.replace(agent=states.agent.replace(params=params)), metrics
+    return trainer._replace(chunk_seeds=chunk_seeds)
+
+  monkeypatch.setattr(train, 'make_train', poisoned_make_train)
+  with pytest.raises(train.DivergenceError, match=r'non-finite loss or parameters for seed\(s\) \[0\] '
+                     r'before env step 320; the last good checkpoint is none'):
+    train.train_and_evaluate(Config(**STATE), str(tmp_path))
+  assert Checkpointer(str(tmp_path)).latest_step() is None
+  assert not (tmp_path / 'eval.csv').exists() and not (tmp_path / 'metrics.jsonl').exists()
+
+
+def test_resume_before_the_first_checkpoint_drops_the_killed_periods_rows(tmp_path, runs):
+  # A kill between writing the first period's rows and its checkpoint: the resumed run must not append a
+  # second copy of them (rows are written before the checkpoint, which can take seconds to write).
+  workdir = tmp_path / 'run'
+  shutil.copytree(runs['seed0'], workdir)
+  shutil.rmtree(workdir / 'checkpoints')
+  assert [e[0] for e in read_eval(workdir)] == [320, 640]
+  train.train_and_evaluate(Config(**STATE), str(workdir), resume=True, time_limit_s=0)
+  assert read_eval(workdir) == read_eval(runs['seed0'])[:1]
+  assert [m['env_step'] for m in read_metrics(workdir)] == [320]
 
 
 def test_dmc_evaluation_gives_every_episode_its_own_planner_key():
