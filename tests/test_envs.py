@@ -169,6 +169,16 @@ def test_dmc_reset_key_reseeds_initial_state():
   assert not np.array_equal(dmc.reset(jax.random.PRNGKey(4)).data, first)
 
 
+def test_dmc_episode_longer_than_dm_controls_time_limit_does_not_reset():
+  # dm_control's tasks reset themselves after 1000 env steps; episode_length alone must end an episode.
+  dmc = make_env('cartpole-swingup', 'dmc', 'state', seed=0, episode_length=1016)
+  state = dmc.reset(jax.random.PRNGKey(0))
+  for _ in range(1016 // 8):
+    state = dmc.step(state, np.zeros(dmc.action_dim))
+  assert bool(state.done) and int(state.step) == 1016
+  np.testing.assert_allclose(dmc.physics.data.time, 1016 * dmc.physics.timestep())
+
+
 def test_dmc_pixels_shape_and_stack():
   dmc = make_env('cartpole-swingup', 'dmc', 'pixels', seed=0)
   state = dmc.reset()

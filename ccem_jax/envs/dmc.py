@@ -38,8 +38,9 @@ class DmcEnv:
     self.action_repeat = action_repeat
     self.episode_length = episode_length
     self._img_size = img_size
-    # dm_control's own time limit is not used: `done` follows episode_length like MjxEnv.
-    self._env = suite.load(domain, task_name, task_kwargs={'random': seed},
+    # dm_control's own time limit (1000 env steps, then a silent reset) is off: `done` follows
+    # episode_length like MjxEnv.
+    self._env = suite.load(domain, task_name, task_kwargs={'random': seed, 'time_limit': float('inf')},
                            environment_kwargs={'flat_observation': False})
     self.physics = self._env.physics
     self.mj_model = self.physics.model._model  # pylint: disable=protected-access
