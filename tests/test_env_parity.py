@@ -49,6 +49,9 @@ def _perturb(physics, task, rng, i):
       named.data.qvel['hinge'] = rng.uniform(-30, 0)
     if task in ('cheetah-run', 'walker-walk'):
       d.qvel[physics.model.joint('rootx').dofadr[0]] = rng.uniform(-2, 20)
+  if task == 'cartpole-swingup' and i % 2 == 0:  # random episodes only hang down: reach upright, off-centre
+    named.data.qpos['hinge_1'] = rng.uniform(-np.pi, np.pi)
+    named.data.qpos['slider'] = rng.uniform(-1.5, 1.5)
   if task == 'ball_in_cup-catch' and i % 3 == 0:
     named.data.qpos['ball_x'] = named.data.qpos['cup_x'] + rng.uniform(-.04, .04)
     named.data.qpos['ball_z'] = named.data.qpos['cup_z'] + .35 + rng.uniform(-.06, .06)
@@ -90,6 +93,8 @@ def test_reward_and_observation_parity(task):
   # kinematics; finger's touch sensors (log1p of contact normal forces) carry the solver's
   # float32 residual.
   np.testing.assert_allclose(np.asarray(obs), expected_obs, rtol=1e-3, atol=1e-3)
+  if task == 'cartpole-swingup':  # The upright, centred part of the reward is reached, not only ~0.
+    assert expected_reward.max() > 0.5, expected_reward.max()
   if task in ('finger-spin', 'reacher-easy', 'ball_in_cup-catch'):  # Sparse: both branches seen.
     assert np.any(expected_reward == 1) and np.any(expected_reward == 0), expected_reward
 
@@ -170,7 +175,8 @@ def _parity_tolerance(task, states, actions, repeat):
 
 
 def _dmc_rollout(task, states, actions, repeat, rel_noise):
-  """(N_STEP, T, nq + nv) dm_control trajectories from `states` under `actions` (N_STEP, T, A)."""
+  """(N_STEP, T, nq + nv + 1) dm_control trajectories from `states` under `actions` (N_STEP, T, A): qpos,
+  qvel and the reward summed over the action repeat, after each agent step."""
   env = _dmc_env(task, seed=0)
   rng = np.random.default_rng(0)
   out = []
@@ -185,9 +191,8 @@ def _dmc_rollout(task, states, actions, repeat, rel_noise):
     physics.forward()
     traj = []
     for action in actions[i]:
-      for _ in range(repeat):
-        env.step(action)
-      traj.append(np.concatenate([physics.data.qpos, physics.data.qvel]))
+      reward = sum(env.step(action).reward or 0.0 for _ in range(repeat))
+      traj.append(np.concatenate([physics.data.qpos, physics.data.qvel, [reward]]))
     out.append(traj)
   return np.asarray(out)
 
@@ -208,9 +213,12 @@ def test_physics_parity(task):
   for t in range(n):
     state = step(state.replace(step=jnp.zeros_like(state.step)), jnp.asarray(actions[:, t],
                                                                                jnp.float32))
-    ours = np.concatenate([np.asarray(state.data.qpos), np.asarray(state.data.qvel)], axis=-1)
+    # The reward (summed over the repeat) is checked like a state coordinate.
+    ours = np.concatenate([np.asarray(state.data.qpos), np.asarray(state.data.qvel),
+                           np.asarray(state.reward)[:, None]], axis=-1)
     errors.append(np.abs(ours - expected[:, t]))
     bad = errors[-1] > tol[:, t]
     assert not np.any(bad), (task, t, errors[-1][bad], tol[:, t][bad])
+  errors = np.asarray(errors)
   print(f'{task}: max |qpos,qvel error| over {n * env.action_repeat} env steps '
-        f'{np.max(errors):.2e}')
+        f'{np.max(errors[..., :-1]):.2e}, max |reward error| {np.max(errors[..., -1]):.2e}')
