@@ -573,7 +573,8 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
       break
     start_step = c * steps_per_chunk
     env_step = (c + 1) * config.eval_every
-    last_good = f'the last good checkpoint is {ckpt.path(ckpt.latest_step()) if ckpt.latest_step() else "none"}'
+    latest = ckpt.latest_step()
+    last_good = f'the last good checkpoint is {ckpt.path(latest) if latest else "none"}'
     try:
       states, metrics = run_chunk(states, jnp.int32(start_step))
     except DivergenceError as e:  # the dm_control runner's non-finite action
