@@ -218,10 +218,8 @@ def make_train(config: Config) -> Trainer:
   def episode(rss, ep_start):
     """One episode of every seed on MJX, starting at agent step `ep_start` (unbatched)."""
     rss = jax.vmap(begin_episode, in_axes=(0, None))(rss, ep_start)
-    first_learning_episode = (ep_start >= config.seed_steps) & (
-        ep_start - steps_per_episode < config.seed_steps)
+    learning, first_learning_episode = episode_schedule(config, ep_start)
     rss = jax.lax.cond(first_learning_episode, pretrain, lambda rss: rss, rss)
-    learning = (ep_start >= config.seed_steps) & ~first_learning_episode
 
     def step_fn(rss, t):
       step = ep_start + t
@@ -384,11 +382,11 @@ class _DmcRunner:
     for e in range(self.episodes_per_chunk):
       ep_start = start_step + e * T
       states, key_reset = self._start(states, ep_start)
-      first_learning_episode = ep_start >= config.seed_steps and ep_start - T < config.seed_steps
+      learning, first_learning_episode = episode_schedule(config, np.int64(ep_start))
       if first_learning_episode:
         states = self._pretrain(states)
       env_states = [env.reset(k) for env, k in zip(self.envs, np.asarray(key_reset))]
-      learning = jnp.asarray(ep_start >= config.seed_steps and not first_learning_episode)
+      learning = jnp.asarray(learning)
       episode = []
       for t in range(T):
         obs = np.stack([s.obs for s in env_states])
@@ -482,15 +480,20 @@ def checkpointed(states: RunState) -> dict:
   return dict(agent=states.agent, planner=states.planner, replay=states.replay, key=states.key)
 
 
+def episode_schedule(config: Config, ep_start):
+  """(learning, first) for episodes starting at agent step `ep_start` (a numpy or jax array, traced or
+  not): the episode updates once per agent step; it is the first after the seed phase (`seed_steps`
+  updates at its start, none during it). The one schedule of both backends and of `chunk_schedule`."""
+  past_seed_phase = ep_start >= config.seed_steps
+  first = past_seed_phase & (ep_start - config.agent_steps_per_episode < config.seed_steps)
+  return past_seed_phase & ~first, first
+
+
 def chunk_schedule(config: Config, chunk: int) -> tuple[np.ndarray, np.ndarray]:
-  """(episodes,) bool masks of evaluation period `chunk`, the schedule of `make_train`'s chunk on the host:
-  the episode updates once per agent step; it is the first after the seed phase (`seed_steps` updates at
-  its start, none during it)."""
+  """(episodes,) bool masks (`episode_schedule`) of the episodes of evaluation period `chunk`."""
   per_episode = config.agent_steps_per_episode
   episodes = config.eval_every // config.episode_length
-  ep_start = (chunk * episodes + np.arange(episodes)) * per_episode
-  first = (ep_start >= config.seed_steps) & (ep_start - per_episode < config.seed_steps)
-  return (ep_start >= config.seed_steps) & ~first, first
+  return episode_schedule(config, (chunk * episodes + np.arange(episodes)) * per_episode)
 
 
 def chunk_updates(config: Config, chunk: int) -> int:
