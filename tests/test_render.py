@@ -171,6 +171,27 @@ def test_segmentation_matches_dm_control(domain, task):
   assert len(np.unique(seg)) >= 3
 
 
+# Per geom, over the 3 states: the whole-image agreement above would pass with a small object (reacher's
+# target, 12-16 pixels; ball_in_cup's ball) missing. Measured (2026-12-18): IoU 0.929-1.0 for every geom,
+# the lowest on ball_in_cup's 13-18-pixel geoms; a missing or misplaced object scores near 0.
+GEOM_IOU = 0.85
+GEOM_MIN_PIXELS = 10  # Smaller masks are a handful of edge pixels: IoU is not meaningful there.
+
+
+@pytest.mark.parametrize('domain,task', TASKS)
+def test_every_visible_geom_matches_dm_control(domain, task):
+  seg, dm_seg, _, _ = _task(domain, task)
+  ids = np.union1d(np.unique(seg), np.unique(dm_seg))
+  ious = {}
+  for g in ids[ids >= 0]:
+    ours, theirs = seg == g, dm_seg == g
+    if max(ours.sum(), theirs.sum()) >= GEOM_MIN_PIXELS:
+      ious[int(g)] = (ours & theirs).sum() / (ours | theirs).sum()
+  low = {g: round(float(v), 3) for g, v in ious.items() if v < GEOM_IOU}
+  assert not low, (domain, low)
+  assert len(ious) >= 4, (domain, ious)  # the floor or skybox plus the task's bodies
+
+
 @pytest.mark.parametrize('domain,task', TASKS)
 def test_rgb_colours_match_dm_control(domain, task):
   _, _, rgb, dm_rgb = _task(domain, task)
