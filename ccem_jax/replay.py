@@ -86,6 +86,48 @@ class Replay(NamedTuple):
   bytes_per_step: int  # Frame + action + reward + priority bytes per stored step (see make_replay).
 
 
+def two_level_cdfs(mass: chex.Array) -> tuple[chex.Array, chex.Array]:
+  """CDFs of prioritised sampling in two levels: over episodes, then over the steps of each.
+
+  Args:
+    mass: (E, T) float32 p^alpha of every slice start, 0 where it may not be drawn.
+  Returns:
+    episode_cdf (E,): running sum of the episodes' masses; step_cdf (E, T): running sum along each row.
+  One float32 CDF over all E*T entries (as before 2026-12-18) resolves an entry's share of the total only
+  to the float32 spacing at the total: about +-6 % per entry at 250k stored steps (BUILD_NOTES "Replay").
+  In two levels each sum runs over at most max(E, T) entries, so every entry keeps its probability to about
+  1e-4 relative (tests/test_replay.py measures it at 250k entries).
+  """
+  chex.assert_rank(mass, 2)
+  step_cdf = jnp.cumsum(mass, axis=1)
+  return jnp.cumsum(step_cdf[:, -1]), step_cdf
+
+
+def inverse_cdf_draw(episode_cdf: chex.Array, step_cdf: chex.Array, u: chex.Array
+                     ) -> tuple[chex.Array, chex.Array]:
+  """Inverse-CDF draws of (episode, step) from `two_level_cdfs`, with uniforms u of shape (2, B) in [0, 1).
+
+  Episode e is the number of episode_cdf entries <= u[0] * total (searchsorted side='right', so an entry of
+  zero mass is never drawn); step t likewise in row e with u[1] * (row e's total). A uniform that rounds up
+  to a total is clamped to the last entry with mass. Counting (B x E and B x T compares) instead of a binary
+  search: E and T are at most about 1000 here, and the compares vectorise where a search is a loop.
+  Returns: episode (B,) int32, step (B,) int32; all entries 0 (an empty buffer) gives the last entries,
+  finite.
+  """
+  chex.assert_rank([episode_cdf, step_cdf, u], [1, 2, 2])
+  num_episodes, length = step_cdf.shape
+
+  def count(cdf, target, axis_size):
+    """Entries of each cdf row <= target, clamped to the last entry that carries mass."""
+    mass = jnp.diff(cdf, prepend=0.0, axis=-1) > 0
+    last = axis_size - 1 - jnp.argmax(mass[..., ::-1], axis=-1)
+    return jnp.minimum(jnp.sum(cdf <= target[..., None], axis=-1), last).astype(jnp.int32)
+
+  episode = count(episode_cdf[None, :], u[0] * episode_cdf[-1], num_episodes)  # (B,)
+  rows = step_cdf[episode]  # (B, T)
+  return episode, count(rows, u[1] * rows[:, -1], length)
+
+
 def make_replay(config: Config, obs_shape: tuple[int, ...], action_dim: int) -> Replay:
   """Builds the replay of one environment stream.
 
@@ -181,23 +223,12 @@ def make_replay(config: Config, obs_shape: tuple[int, ...], action_dim: int) -> 
         step=jnp.where(done, 0, step + 1).astype(jnp.int32))
 
   def draw(state: ReplayState, key: chex.PRNGKey) -> tuple[chex.Array, chex.Array]:
-    """B flat slice starts drawn with replacement from P(i), and their P(i).
-
-    Inverse CDF (cumsum + B binary searches) rather than `jax.random.categorical`, which draws a
-    Gumbel noise per entry and per draw (B x E*T = 12.8M for B=256 and 50k entries). Measured per draw
-    inside lax.scan, B=256, 50k entries: H100 0.025 ms against categorical's 0.075 ms; CPU 0.4 ms
-    against 1.3 s. searchsorted's 'scan_unrolled' method: its default 'scan' is a while loop of
-    log2(E*T) steps, 0.26 ms on the H100.
-    """
-    mass = jnp.where(sampleable(state), state.priority ** alpha, 0.0).reshape(-1)  # (E*T,)
-    cdf = jnp.cumsum(mass)
-    total = cdf[-1]
-    u = jax.random.uniform(key, (batch_size,)) * total
-    # side='right' never lands on a zero-mass entry; u may round up to total, so clamp to the last
-    # entry with mass.
-    last = mass.shape[0] - 1 - jnp.argmax(mass[::-1] > 0)
-    indices = jnp.minimum(jnp.searchsorted(cdf, u, side='right', method='scan_unrolled'), last).astype(jnp.int32)
-    return indices, mass[indices] / jnp.maximum(total, 1e-30)
+    """B flat slice starts drawn with replacement from P(i), and their P(i) (`inverse_cdf_draw`)."""
+    mass = jnp.where(sampleable(state), state.priority ** alpha, 0.0)  # (E, T)
+    episode_cdf, step_cdf = two_level_cdfs(mass)
+    u = jax.random.uniform(key, (2, batch_size))
+    episode, step = inverse_cdf_draw(episode_cdf, step_cdf, u)
+    return episode * length + step, mass[episode, step] / jnp.maximum(episode_cdf[-1], 1e-30)
 
   def sample(state: ReplayState, key: chex.PRNGKey) -> Batch:
     """B slices of H+1 observations, H actions and rewards, inside complete episodes.

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from ccem_jax.config import Config
-from ccem_jax.replay import make_replay
+from ccem_jax.replay import inverse_cdf_draw, make_replay, two_level_cdfs
 
 T = 4  # Agent steps per episode.
 H = 2  # Horizon: slices of 3 observations, starts 0..2 of each episode.
@@ -213,6 +213,52 @@ def test_prioritised_sampling_frequency_weights_and_max_priority():
   # A TD spike is stored clamped at 1e4 (TD-MPC), and so is the max priority new episodes inherit.
   spike = jax.jit(jax.vmap(replay.update_priorities))(rstate, indices, jnp.full((3, 2), -3e7))
   np.testing.assert_allclose(spike.priority[:, 1, 1], 1e4 + 1e-6)
+
+
+@pytest.mark.parametrize('jit', [False, True])
+def test_inverse_cdf_draw_by_hand(jit):
+  # Masses of 3 episodes x 3 starts; episode 1 and start (0, 1) and (2, 2) carry none.
+  mass = jnp.array([[1.0, 0.0, 3.0], [0.0, 0.0, 0.0], [2.0, 2.0, 0.0]])
+  episode_cdf, step_cdf = two_level_cdfs(mass)
+  np.testing.assert_array_equal(episode_cdf, [4.0, 4.0, 8.0])
+  np.testing.assert_array_equal(step_cdf, [[1, 1, 4], [0, 0, 0], [2, 4, 4]])
+  draw = jax.jit(inverse_cdf_draw) if jit else inverse_cdf_draw
+  # u[0] * 8 = 3.92 -> episode 0; 4.0 (a boundary) -> the next episode with mass, 2; a uniform that
+  # rounds up to 1 -> clamped to the last episode with mass. u[1] * row total picks the start likewise.
+  u = jnp.array([[0.49, 0.49, 0.5, 0.9999, 1.0, 1.0],
+                 [0.2, 0.25, 0.999, 0.2, 0.0, 1.0]])
+  episode, step = draw(episode_cdf, step_cdf, u)
+  np.testing.assert_array_equal(episode, [0, 0, 2, 2, 2, 2])
+  np.testing.assert_array_equal(step, [0, 2, 1, 0, 0, 1])
+  # An empty buffer: finite indices (the last entries), never out of range.
+  episode, step = draw(*two_level_cdfs(jnp.zeros((3, 3))), u)
+  np.testing.assert_array_equal(episode, [2] * 6)
+  np.testing.assert_array_equal(step, [2] * 6)
+
+
+def _drawn_probability(cdf):
+  """Exact probability of each entry under `inverse_cdf_draw`'s rule for one float32 cdf: all 2^23 float32
+  uniforms jax.random.uniform can return (k 2^-23), scaled by the total in float32 as the draw does."""
+  grid = (np.arange(2 ** 23, dtype=np.float64) * 2.0 ** -23).astype(np.float32) * cdf[-1]
+  return np.diff(np.searchsorted(grid, cdf, side='left'), prepend=0) / 2 ** 23
+
+
+def test_two_level_draw_keeps_every_probability_at_250k_entries():
+  """Every slice start is drawn with its P(i) to 1 % (measured <= 2.2e-3) at 500 episodes x 500 starts
+  (a 500k-step walker run), priorities spread as TD errors are (log-normal, sd 2). The same measure on
+  one flat float32 CDF over all 250k entries (the sampler before 2026-12-18): max error 11x, 99th
+  percentile 41 % (BUILD_NOTES "Replay"); checked here too, so the measure can tell the two apart."""
+  E, L = 500, 500
+  priority = np.exp(np.random.default_rng(0).normal(0.0, 2.0, (E, L))).astype(np.float32)
+  mass = priority ** np.float32(0.6)
+  exact = mass.astype(np.float64) / mass.astype(np.float64).sum()
+  episode_cdf, step_cdf = map(np.asarray, jax.jit(two_level_cdfs)(jnp.asarray(mass)))
+  p_episode = _drawn_probability(episode_cdf)
+  for e in (0, 1, E // 2, E - 1):
+    drawn = p_episode[e] * _drawn_probability(step_cdf[e])
+    np.testing.assert_allclose(drawn, exact[e], rtol=1e-2)
+  flat = _drawn_probability(np.asarray(jax.jit(jnp.cumsum)(jnp.asarray(mass.reshape(-1)))))
+  assert np.abs(flat / exact.reshape(-1) - 1).max() > 0.5
 
 
 def test_vmap_equals_separate_replays_and_no_retrace():
