@@ -4,9 +4,10 @@ Margin: a uniform random policy (actions held for the task's 8-step action repea
 per-episode std of about 66 on this task (measured over 20 episodes; the test measures it again). We require
 the agent's 5-episode evaluation mean to exceed the random mean by 250, i.e. by about 4 per-episode stds and
 8 stds of a 5-episode mean: a random or broken agent cannot pass by luck. With this config the agent reached
-710 (seed 0, the test's) and 538 (seed 1) at 10k env steps against the test's random mean of 111 (CPU,
-2026-12-18, TD-MPC's update count; 689 and 531 on 2026-12-16 with one more episode of updates), so the
-margin also leaves room for seed-to-seed spread. The config is the CLI's `--preset=cpu_state` (ccem_jax/config.py) cut to 10k env
+561, 433, 523 and 447 (seeds 0 (the test's) to 3) at 10k env steps against the test's random mean of 111
+(CPU, 2026-12-18, the two-level replay sampler; with the flat sampler before it, same code otherwise: 710,
+538, 533, 442; the samplers draw the same distribution, other slices), so the margin also leaves room for
+seed-to-seed spread. The config is the CLI's `--preset=cpu_state` (ccem_jax/config.py) cut to 10k env
 steps. Its mlp_dim is 128, not the paper's 512 (or 256 as before): the planner's Q heads and the update's
 MLPs then cost 38 and 37 ms per call here instead of 71 and 81 ms (`benchmark.py --obs=state`, whose plan
 row plans 6 actions), which cut the test's run from about 220 s to 114-184 s on a 2-core CPU.
