@@ -236,6 +236,26 @@ def test_inverse_cdf_draw_by_hand(jit):
   np.testing.assert_array_equal(step, [2] * 6)
 
 
+def test_inverse_cdf_draw_frequencies_match_p():
+  """2M draws over 10 episodes x 125 starts of random mass (episode 3 and the last 4 starts of every episode
+  empty): the counts follow P by a chi-square test (measured 1126 on 1088 degrees of freedom), and no
+  zero-mass entry is drawn. The bound, dof + 5 sqrt(2 dof), fails for a correct sampler with probability
+  about 1e-6 (the key is fixed, so the test is deterministic)."""
+  mass = np.random.default_rng(0).uniform(0.1, 3.0, (10, 125)).astype(np.float32)
+  mass[3] = 0.0
+  mass[:, 121:] = 0.0
+  draws = 2_000_000
+  u = jax.random.uniform(jax.random.PRNGKey(0), (2, draws))
+  episode, step = jax.jit(inverse_cdf_draw)(*two_level_cdfs(jnp.asarray(mass)), u)
+  counts = np.bincount(np.asarray(episode) * 125 + np.asarray(step), minlength=mass.size)
+  expected = (mass / mass.sum()).reshape(-1) * draws
+  carries = expected > 0
+  assert counts[~carries].sum() == 0
+  chi2 = ((counts - expected)[carries] ** 2 / expected[carries]).sum()
+  dof = carries.sum() - 1
+  assert chi2 < dof + 5 * np.sqrt(2 * dof), (chi2, dof)
+
+
 def _drawn_probability(cdf):
   """Exact probability of each entry under `inverse_cdf_draw`'s rule for one float32 cdf: all 2^23 float32
   uniforms jax.random.uniform can return (k 2^-23), scaled by the total in float32 as the draw does."""
