@@ -1,7 +1,7 @@
 #!/bin/bash
-# The GPU measurements still open, for one device command, in order of need (a short DEADLINE drops the last):
-# update with per-loss vs shared encoder Adam (#5), the dm_control backend end to end with 1 and 5 seeds (#4),
-# the update with bfloat16 convs (#5), the replay's flat vs two-level sampler (probes/per_cdf_precision.py), every lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's nested jits are inlined
+# The GPU measurements still open, for one device command, cheap ones first (a short DEADLINE drops the last):
+# update with per-loss vs shared encoder Adam and with bfloat16 convs (#5), the replay's flat vs two-level
+# sampler (probes/per_cdf_precision.py), the dm_control backend end to end with 1 and 5 seeds (#4), every lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's nested jits are inlined
 # on the GPU (probes/nested_jit_inlined.py). Run after the tool's wheel prefix:
 #   DEADLINE=540 bash experiments/device_bench.sh
 # DEADLINE (s) bounds the whole script; a step starts only with 30 s left and is cut at its own cap or the
@@ -22,13 +22,13 @@ step update_per_loss 100 $B --parts=update --update_seeds=1 --repeats=10 --set=e
   --json_out=$OUT/update_per_loss.json
 step update_shared 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_adam=shared \
   --json_out=$OUT/update_shared.json
+step update_bf16 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_dtype=bfloat16 \
+  --json_out=$OUT/update_bf16.json
+step per_sampler 45 python3 experiments/probes/per_cdf_precision.py --episodes=100 --steps=250
 step train_dmc_1 200 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
   --train_seeds=1 --json_out=$OUT/train_dmc_1.json
 step train_dmc_5 400 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
   --train_seeds=5 --json_out=$OUT/train_dmc_5.json
-step update_bf16 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_dtype=bfloat16 \
-  --json_out=$OUT/update_bf16.json
-step per_sampler 45 python3 experiments/probes/per_cdf_precision.py --episodes=100 --steps=250
 P="python3 experiments/probes/scan_unroll.py"
 step scan_rolled 90 $P --unroll=false
 step scan_unrolled 90 $P --unroll=true
