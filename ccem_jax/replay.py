@@ -17,6 +17,8 @@ over the starts of complete episodes that leave room for H actions; its importan
   w_i = (N P(i))^-beta / max_{j in batch} (N P(j))^-beta,   N = number of sampleable starts.
 An update stores p_i = |td_i| + 1e-6; an episode that completes gets, at every start, the max of the
 priorities then stored in complete episodes (1 while there are none), as TD-MPC's `ReplayBuffer.add`.
+Draws invert the CDF in two levels, an episode and then a start within it (`two_level_cdfs`), so float32
+keeps each P(i) to about 1e-3 even at 250k stored steps.
 """
 from __future__ import annotations
 
