@@ -18,7 +18,7 @@ over the starts of complete episodes that leave room for H actions; its importan
 An update stores p_i = |td_i| + 1e-6; an episode that completes gets, at every start, the max of the
 priorities then stored in complete episodes (1 while there are none), as TD-MPC's `ReplayBuffer.add`.
 Draws invert the CDF in two levels, an episode and then a start within it (`two_level_cdfs`), so float32
-keeps each P(i) to about 1e-3 even at 250k stored steps.
+keeps each P(i) to a few 1e-3 even at 250k stored steps.
 """
 from __future__ import annotations
 
@@ -96,9 +96,9 @@ def two_level_cdfs(mass: chex.Array) -> tuple[chex.Array, chex.Array]:
   Returns:
     episode_cdf (E,): running sum of the episodes' masses; step_cdf (E, T): running sum along each row.
   One float32 CDF over all E*T entries (as before 2026-12-18) resolves an entry's share of the total only
-  to the float32 spacing at the total: about +-6 % per entry at 250k stored steps (BUILD_NOTES "Replay").
-  In two levels each sum runs over at most max(E, T) entries, so every entry keeps its probability to about
-  1e-4 relative (tests/test_replay.py measures it at 250k entries).
+  to the float32 spacing at the total: at 250k stored steps, priorities spread as TD errors are, up to 11x
+  off (41 % at the 99th percentile; BUILD_NOTES "Replay"). In two levels each sum runs over at most
+  max(E, T) entries: every entry kept its probability to 2.2e-3 there (the test asserts 1 %).
   """
   chex.assert_rank(mass, 2)
   step_cdf = jnp.cumsum(mass, axis=1)
@@ -112,7 +112,8 @@ def inverse_cdf_draw(episode_cdf: chex.Array, step_cdf: chex.Array, u: chex.Arra
   Episode e is the number of episode_cdf entries <= u[0] * total (searchsorted side='right', so an entry of
   zero mass is never drawn); step t likewise in row e with u[1] * (row e's total). A uniform that rounds up
   to a total is clamped to the last entry with mass. Counting (B x E and B x T compares) instead of a binary
-  search: E and T are at most about 1000 here, and the compares vectorise where a search is a loop.
+  search: E and T are at most about 1000 here, and the compares vectorise where a search is a loop. Not
+  `jax.random.categorical`: it draws a Gumbel noise per entry and per draw (B x E*T).
   Returns: episode (B,) int32, step (B,) int32; all entries 0 (an empty buffer) gives the last entries,
   finite.
   """
