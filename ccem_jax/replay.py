@@ -98,7 +98,7 @@ def two_level_cdfs(mass: chex.Array) -> tuple[chex.Array, chex.Array]:
   One float32 CDF over all E*T entries (as before 2026-12-18) resolves an entry's share of the total only
   to the float32 spacing at the total: at 250k stored steps, priorities spread as TD errors are, up to 11x
   off (41 % at the 99th percentile; BUILD_NOTES "Replay"). In two levels each sum runs over at most
-  max(E, T) entries: every entry kept its probability to 2.2e-3 there (the test asserts 1 %).
+  max(E, T) entries: the entries of the 5 rows checked kept theirs to 2.2e-3 there (the test: 1 %).
   """
   chex.assert_rank(mass, 2)
   step_cdf = jnp.cumsum(mass, axis=1)

@@ -1,8 +1,9 @@
 #!/bin/bash
 # The GPU measurements still open, for one device command, cheap ones first (a short DEADLINE drops the last):
 # update with per-loss vs shared encoder Adam and with bfloat16 convs (#5), the replay's flat vs two-level
-# sampler (probes/per_cdf_precision.py), the dm_control backend end to end with 1 and 5 seeds (#4), every lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's nested jits are inlined
-# on the GPU (probes/nested_jit_inlined.py). Run after the tool's wheel prefix:
+# sampler (probes/per_cdf_precision.py), the dm_control backend end to end with 1 and 5 seeds (#4), every
+# lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's nested jits are inlined on the
+# GPU (probes/nested_jit_inlined.py). Run after the tool's wheel prefix:
 #   DEADLINE=540 bash experiments/device_bench.sh
 # DEADLINE (s) bounds the whole script; a step starts only with 30 s left and is cut at its own cap or the
 # deadline. Out: $OUT/bench.txt (log, printed tables) and one JSON of rows per benchmark step (5 files).

@@ -256,7 +256,7 @@ def test_inverse_cdf_draw_frequencies_match_p():
   assert chi2 < dof + 5 * np.sqrt(2 * dof), (chi2, dof)
 
 
-def _drawn_probability(cdf):
+def drawn_probability(cdf):
   """Exact probability of each entry under `inverse_cdf_draw`'s rule for one float32 cdf: all 2^23 float32
   uniforms jax.random.uniform can return (k 2^-23), scaled by the total in float32 as the draw does."""
   grid = (np.arange(2 ** 23, dtype=np.float64) * 2.0 ** -23).astype(np.float32) * cdf[-1]
@@ -273,11 +273,11 @@ def test_two_level_draw_keeps_every_probability_at_250k_entries():
   mass = priority ** np.float32(0.6)
   exact = mass.astype(np.float64) / mass.astype(np.float64).sum()
   episode_cdf, step_cdf = map(np.asarray, jax.jit(two_level_cdfs)(jnp.asarray(mass)))
-  p_episode = _drawn_probability(episode_cdf)
+  p_episode = drawn_probability(episode_cdf)
   for e in (0, 1, E // 2, E - 1):
-    drawn = p_episode[e] * _drawn_probability(step_cdf[e])
+    drawn = p_episode[e] * drawn_probability(step_cdf[e])
     np.testing.assert_allclose(drawn, exact[e], rtol=1e-2)
-  flat = _drawn_probability(np.asarray(jax.jit(jnp.cumsum)(jnp.asarray(mass.reshape(-1)))))
+  flat = drawn_probability(np.asarray(jax.jit(jnp.cumsum)(jnp.asarray(mass.reshape(-1)))))
   assert np.abs(flat / exact.reshape(-1) - 1).max() > 0.5
 
 

@@ -9,6 +9,8 @@ values `jax.random.uniform` returns, scaled and compared as the draw does) throu
 E*T entries (the sampler before 2026-12-18) and through `replay.two_level_cdfs` (rows `--rows`), relative
 to P(i) in float64; then the time per draw of 256 of each sampler inside a 100-draw scan (min of 3). Result: BUILD_NOTES.md ("Replay", "Sampler"). Nothing here is used by the library.
 """
+import os
+import sys
 import time
 
 import ccem_jax  # pylint: disable=unused-import  (first: sets the XLA:CPU flag before JAX starts)
@@ -20,14 +22,12 @@ import numpy as np
 
 from ccem_jax.replay import inverse_cdf_draw, two_level_cdfs
 
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(
+    os.path.abspath(__file__)))), 'tests'))
+from test_replay import drawn_probability  # pylint: disable=wrong-import-position
+
 _EPISODES = flags.DEFINE_integer('episodes', 500, 'E, episodes stored.')
 _STEPS = flags.DEFINE_integer('steps', 500, 'T, slice starts per episode.')
-
-
-def drawn_probability(cdf: np.ndarray) -> np.ndarray:
-  """Exact probability of each entry of a float32 cdf under u * total, side='right' (searchsorted)."""
-  grid = (np.arange(2 ** 23, dtype=np.float64) * 2.0 ** -23).astype(np.float32) * cdf[-1]
-  return np.diff(np.searchsorted(grid, cdf, side='left'), prepend=0) / 2 ** 23
 
 
 def flat_draw(mass, key, batch):
