@@ -261,6 +261,11 @@ class Config:
     _require(self.seed_steps >= self.agent_steps_per_episode, 'seed_steps', self.seed_steps,
              f'>= one episode ({self.agent_steps_per_episode} agent steps): updates sample complete '
              'episodes only')
+    # TD-MPC switches from random to planned actions, and runs its pre-training batch, only at an episode
+    # start (its `step == seed_steps`); elsewhere ours would plan with untrained networks mid-episode.
+    _require(self.seed_steps % self.agent_steps_per_episode == 0, 'seed_steps', self.seed_steps,
+             f'a multiple of one episode ({self.agent_steps_per_episode} agent steps): the seed phase '
+             'ends at an episode start')
     _require(self.horizon <= self.agent_steps_per_episode, 'horizon', self.horizon,
              f'<= agent steps per episode ({self.agent_steps_per_episode}): slices never cross an episode')
     _require(self.buffer_capacity >= 2 * self.agent_steps_per_episode, 'buffer_capacity',

@@ -68,8 +68,9 @@ class Trainer(NamedTuple):
   chunk_seeds: Callable[..., tuple[RunState, dict]]
   # (run_states, agent step) -> (run_states, actions, next env states): plan + env step, MJX only.
   act_seeds: Callable[..., tuple[RunState, chex.Array, Any]]
-  # (run_states, agent step) -> run_states after `seed_steps` updates (end of the seed phase).
-  pretrain: Callable[..., RunState]
+  # run_states -> (run_states after `seed_steps` updates (end of the seed phase), their metrics
+  # `pretrain_<name>` (S,), see `make_train`).
+  pretrain: Callable[..., tuple[RunState, dict]]
   # (params (S, ...), keys (S, 2), agent step) -> episode returns (S, eval_episodes), MJX only.
   evaluate_seeds: Callable[..., chex.Array]
   episodes_per_chunk: int
@@ -193,14 +194,29 @@ def make_train(config: Config) -> Trainer:
     metrics['planner_std'] = jnp.mean(rss.planner.std.reshape(config.num_seeds, -1), axis=-1)
     return rss, metrics
 
+  pretrain_shapes = {f'pretrain_{k}': jax.ShapeDtypeStruct((config.num_seeds,), jnp.float32)
+                     for k in metric_shapes}
+
   def pretrain(rss):
-    """`seed_steps` updates of every seed on the seed-phase data (TD-MPC)."""
-    def body(rss, _):
+    """`seed_steps` updates of every seed on the seed-phase data (TD-MPC). Returns the states and each
+    metric of the updates reduced over them per seed, as `pretrain_<name>` (S,): the max for `*_max`
+    metrics, else the mean (`td_error` first averaged over its batch, as per step)."""
+    def per_seed(metrics):
+      return {k: jnp.mean(v.reshape(config.num_seeds, -1), axis=1) for k, v in metrics.items()}
+
+    def body(carry, _):
+      rss, acc = carry
       keys = jax.vmap(jax.random.split)(rss.key)
-      rss, _ = update_seeds(rss.replace(key=keys[:, 0]), keys[:, 1])
-      return rss, None
-    rss, _ = jax.lax.scan(body, rss, None, length=config.seed_steps)
-    return rss
+      rss, metrics = update_seeds(rss.replace(key=keys[:, 0]), keys[:, 1])
+      acc = {k: jnp.maximum(acc[k], v) if k.endswith('_max') else acc[k] + v
+             for k, v in per_seed(metrics).items()}
+      return (rss, acc), None
+
+    acc = {k: jnp.full((config.num_seeds,), -jnp.inf if k.endswith('_max') else 0., jnp.float32)
+           for k in metric_shapes}
+    (rss, acc), _ = jax.lax.scan(body, (rss, acc), None, length=config.seed_steps)
+    return rss, {f'pretrain_{k}': v if k.endswith('_max') else v / config.seed_steps
+                 for k, v in acc.items()}
 
   def begin_episode(rs, ep_start):
     key, key_reset = jax.random.split(rs.key)
@@ -219,7 +235,8 @@ def make_train(config: Config) -> Trainer:
     """One episode of every seed on MJX, starting at agent step `ep_start` (unbatched)."""
     rss = jax.vmap(begin_episode, in_axes=(0, None))(rss, ep_start)
     learning, first_learning_episode = episode_schedule(config, ep_start)
-    rss = jax.lax.cond(first_learning_episode, pretrain, lambda rss: rss, rss)
+    rss, pretrain_metrics = jax.lax.cond(
+        first_learning_episode, pretrain, lambda rss: (rss, _zeros_like_shapes(pretrain_shapes)), rss)
 
     def step_fn(rss, t):
       step = ep_start + t
@@ -229,13 +246,17 @@ def make_train(config: Config) -> Trainer:
       metrics['env_invalid'] = env_states.invalid.astype(jnp.float32)
       return rss.replace(env=env_states), metrics
 
-    return jax.lax.scan(step_fn, rss, jnp.arange(steps_per_episode, dtype=jnp.int32))
+    rss, metrics = jax.lax.scan(step_fn, rss, jnp.arange(steps_per_episode, dtype=jnp.int32))
+    return rss, (metrics, pretrain_metrics)
 
   def chunk(rss, start_step):
-    """`episodes_per_chunk` episodes of every seed; metrics (S, episodes, steps)."""
+    """`episodes_per_chunk` episodes of every seed; per-step metrics (S, episodes, steps) and the
+    pre-training's `pretrain_<name>` (S, episodes) (zeros but in the first learning episode)."""
     starts = start_step + steps_per_episode * jnp.arange(episodes_per_chunk, dtype=jnp.int32)
-    rss, metrics = jax.lax.scan(episode, rss, starts)  # metrics (episodes, steps, S)
-    return rss, jax.tree.map(lambda x: jnp.moveaxis(x, 2, 0), metrics)
+    # (episodes, steps, S) and (episodes, S)
+    rss, (metrics, pretrain_metrics) = jax.lax.scan(episode, rss, starts)
+    metrics = jax.tree.map(lambda x: jnp.moveaxis(x, 2, 0), metrics)
+    return rss, {**metrics, **jax.tree.map(lambda x: jnp.moveaxis(x, 1, 0), pretrain_metrics)}
 
   # Every output of these keeps the seeds' sharding of the input (the state of `init_seeds`): left to XLA,
   # a sharded chunk returned some leaves replicated and the next call compiled the chunk again.
@@ -319,8 +340,11 @@ def finite_per_seed(params) -> jax.Array:
                     for x in jax.tree.leaves(params)]).all(axis=0)
 
 
-def summarize_chunk(config: Config, metrics: dict, learning: np.ndarray) -> list[dict]:
-  """Per-seed summaries of a chunk's per-step metrics (S, episodes, T): means over learning steps."""
+def summarize_chunk(config: Config, metrics: dict, learning: np.ndarray,
+                    first: np.ndarray | None = None) -> list[dict]:
+  """Per-seed summaries of a chunk's metrics: per-step ones (S, episodes, T) as means over the learning
+  episodes' steps (`learning` (episodes,)), the pre-training's `pretrain_<name>` (S, episodes) taken from
+  the first learning episode (`first` (episodes,), `chunk_schedule`); `*_max` metrics as maxima."""
   rows = []
   for s in range(config.num_seeds):
     row = {'train_return': float(np.mean(np.sum(metrics['reward'][s], axis=-1)))}
@@ -328,7 +352,10 @@ def summarize_chunk(config: Config, metrics: dict, learning: np.ndarray) -> list
       if name == 'reward':
         continue
       every_step = name in ('planner_std', 'env_invalid')
-      v = np.asarray(value[s]) if every_step else np.asarray(value[s])[learning]
+      if name.startswith('pretrain_'):
+        v = np.asarray(value[s])[first] if first is not None else np.zeros(0)
+      else:
+        v = np.asarray(value[s]) if every_step else np.asarray(value[s])[learning]
       if v.size == 0:
         continue
       row[name] = float(np.max(v)) if name.endswith('_max') else float(np.mean(v))
@@ -378,13 +405,14 @@ class _DmcRunner:
 
   def chunk(self, states: RunState, start_step: int):
     config, T = self.config, self.steps_per_episode
-    per_step = []
+    per_step, pretrain_metrics, pretrain_at = [], {}, None
     for e in range(self.episodes_per_chunk):
       ep_start = start_step + e * T
       states, key_reset = self._start(states, ep_start)
       learning, first_learning_episode = episode_schedule(config, np.int64(ep_start))
       if first_learning_episode:
-        states = self._pretrain(states)
+        states, pretrain_metrics = self._pretrain(states)
+        pretrain_at = e
       env_states = [env.reset(k) for env, k in zip(self.envs, np.asarray(key_reset))]
       learning = jnp.asarray(learning)
       episode = []
@@ -404,7 +432,10 @@ class _DmcRunner:
         metrics['env_invalid'] = jnp.asarray([s.invalid for s in env_states], jnp.float32)
         episode.append(metrics)
       per_step.append(jax.tree.map(lambda *x: jnp.stack(x, axis=1), *episode))
-    return states, jax.tree.map(lambda *x: jnp.stack(x, axis=1), *per_step)
+    metrics = jax.tree.map(lambda *x: jnp.stack(x, axis=1), *per_step)
+    for name, value in pretrain_metrics.items():  # (S, episodes) as on MJX: zeros but where it ran
+      metrics[name] = jnp.zeros((config.num_seeds, self.episodes_per_chunk)).at[:, pretrain_at].set(value)
+    return states, metrics
 
   def evaluate(self, params, keys, step: int) -> np.ndarray:
     config = self.config
@@ -583,9 +614,9 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
     except DivergenceError as e:  # the dm_control runner's non-finite action
       raise DivergenceError(f'{e} before env step {env_step}; {last_good}') from None
     metrics = jax.device_get(metrics)
-    summaries = summarize_chunk(config, metrics, chunk_schedule(config, c)[0])
-    # The parameters too: a period whose only updates are the pre-training logs no losses, and a planner
-    # with non-finite parameters still returns finite actions (TD-MPC's nan_to_num of the scores).
+    summaries = summarize_chunk(config, metrics, *chunk_schedule(config, c))
+    # The parameters too: a planner with non-finite parameters still returns finite actions (TD-MPC's
+    # nan_to_num of the scores), and no loss of a period says whether its last update diverged.
     params_ok = np.asarray(finite_per_seed(states.agent.params))
     bad = [s for s, row, ok in zip(seeds, summaries, params_ok)
            if not ok or not all(np.isfinite(list(row.values())))]

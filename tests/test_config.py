@@ -25,6 +25,7 @@ from ccem_jax.config import TASKS, VARIANTS, Config
     (dict(rho=1.5), 'rho', 'a number in [0, 1]'),
     (dict(episode_length=999), 'episode_length', 'a multiple of the action repeat 8'),
     (dict(seed_steps=0), 'seed_steps', '>= one episode (125 agent steps)'),
+    (dict(seed_steps=200), 'seed_steps', 'a multiple of one episode (125 agent steps)'),
     # Caught here, before any work (they used to fail inside make_train, after the workdir was made):
     (dict(horizon=200), 'horizon', '<= agent steps per episode (125)'),
     (dict(buffer_capacity=249), 'buffer_capacity', '>= two episodes (250 agent steps)'),

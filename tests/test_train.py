@@ -61,6 +61,13 @@ def test_smoke_run_pixels_writes_outputs(tmp_path, backend):
   assert [m['env_step'] for m in metrics] == [320, 640]
   # Updates start after 20 seed steps (the first of 2 episodes of 20 agent steps): losses are logged.
   assert np.isfinite(metrics[-1]['total']) and 'planner_std' in metrics[-1]
+  # Period 0's only updates are the 20 of the pre-training (episode 1): logged as pretrain_<name>, and no
+  # per-step losses; period 1 has per-step losses and no pre-training.
+  not_losses = {'env_step', 'seed', 'env_steps_per_s', 'train_return', 'planner_std', 'env_invalid'}
+  losses = set(metrics[1]) - not_losses
+  assert {'total', 'td_error', 'contrastive_loss', 'inverse_loss', 'intrinsic_reward_max'} <= losses
+  assert set(metrics[0]) == not_losses | {f'pretrain_{k}' for k in losses}
+  assert all(np.isfinite(v) for v in metrics[0].values())
   assert Checkpointer(str(tmp_path)).latest_step() == 2
   # TD-MPC's update count: 20 pre-training updates before episode 1 and none during it, 20 in each of
   # episodes 2 and 3 (train.chunk_updates); one more episode of updates was a bug until session 20.
@@ -384,9 +391,10 @@ def test_divergence_stops_with_message_and_keeps_last_good_checkpoint(tmp_path, 
 
 
 def test_divergence_in_a_period_without_logged_losses_is_caught(tmp_path, monkeypatch):
-  # STATE's first period learns only by pre-training (no per-step updates, so no losses are logged), and
-  # a planner with NaN parameters still acts finitely: the parameters themselves are checked. The
-  # parameters go NaN in that period; nothing of the period is written.
+  # STATE's first period learns only by pre-training (no per-step updates; only the pre-training's mean
+  # losses are logged, and they say nothing of its last update), and a planner with NaN parameters still
+  # acts finitely: the parameters themselves are checked. The parameters go NaN in that period; nothing
+  # of the period is written.
   real_make_train = train.make_train
 
   def poisoned_make_train(config):
