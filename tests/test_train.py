@@ -390,7 +390,7 @@ def test_divergence_stops_with_message_and_keeps_last_good_checkpoint(tmp_path, 
   assert [row[0] for row in read_eval(tmp_path)] == [320]
 
 
-def test_divergence_in_a_period_without_logged_losses_is_caught(tmp_path, monkeypatch):
+def test_divergence_in_a_period_without_per_step_losses_is_caught(tmp_path, monkeypatch):
   # STATE's first period learns only by pre-training (no per-step updates; only the pre-training's mean
   # losses are logged, and they say nothing of its last update), and a planner with NaN parameters still
   # acts finitely: the parameters themselves are checked. The parameters go NaN in that period; nothing
