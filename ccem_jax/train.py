@@ -204,19 +204,14 @@ def make_train(config: Config) -> Trainer:
     def per_seed(metrics):
       return {k: jnp.mean(v.reshape(config.num_seeds, -1), axis=1) for k, v in metrics.items()}
 
-    def body(carry, _):
-      rss, acc = carry
+    def body(rss, _):
       keys = jax.vmap(jax.random.split)(rss.key)
       rss, metrics = update_seeds(rss.replace(key=keys[:, 0]), keys[:, 1])
-      acc = {k: jnp.maximum(acc[k], v) if k.endswith('_max') else acc[k] + v
-             for k, v in per_seed(metrics).items()}
-      return (rss, acc), None
+      return rss, per_seed(metrics)
 
-    acc = {k: jnp.full((config.num_seeds,), -jnp.inf if k.endswith('_max') else 0., jnp.float32)
-           for k in metric_shapes}
-    (rss, acc), _ = jax.lax.scan(body, (rss, acc), None, length=config.seed_steps)
-    return rss, {f'pretrain_{k}': v if k.endswith('_max') else v / config.seed_steps
-                 for k, v in acc.items()}
+    rss, metrics = jax.lax.scan(body, rss, None, length=config.seed_steps)  # (seed_steps, S) each
+    return rss, {f'pretrain_{k}': (jnp.max if k.endswith('_max') else jnp.mean)(v, axis=0)
+                 for k, v in metrics.items()}
 
   def begin_episode(rs, ep_start):
     key, key_reset = jax.random.split(rs.key)
@@ -341,7 +336,7 @@ def finite_per_seed(params) -> jax.Array:
 
 
 def summarize_chunk(config: Config, metrics: dict, learning: np.ndarray,
-                    first: np.ndarray | None = None) -> list[dict]:
+                    first: np.ndarray) -> list[dict]:
   """Per-seed summaries of a chunk's metrics: per-step ones (S, episodes, T) as means over the learning
   episodes' steps (`learning` (episodes,)), the pre-training's `pretrain_<name>` (S, episodes) taken from
   the first learning episode (`first` (episodes,), `chunk_schedule`); `*_max` metrics as maxima."""
@@ -353,7 +348,7 @@ def summarize_chunk(config: Config, metrics: dict, learning: np.ndarray,
         continue
       every_step = name in ('planner_std', 'env_invalid')
       if name.startswith('pretrain_'):
-        v = np.asarray(value[s])[first] if first is not None else np.zeros(0)
+        v = np.asarray(value[s])[first]
       else:
         v = np.asarray(value[s]) if every_step else np.asarray(value[s])[learning]
       if v.size == 0:
