@@ -46,13 +46,17 @@ class Checkpointer:
                                                      meta=ocp.args.JsonSave(meta)))
     self._manager.wait_until_finished()
 
+  def restore_meta(self, step: int) -> dict:
+    """The JSON saved beside the state (counters and the run's config)."""
+    try:
+      return self._manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))['meta']
+    except Exception as e:  # orbax raises many types; all mean the same to the user.
+      raise CheckpointError(f'unreadable checkpoint {self.path(step)}: {type(e).__name__}: {e}') from e
+
   def restore(self, step: int, target: Any, config: Config) -> tuple[Any, dict]:
     """Restores into the structure, shapes, dtypes and shardings of `target`."""
     path = self.path(step)
-    try:
-      meta = self._manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))['meta']
-    except Exception as e:  # orbax raises many types; all mean the same to the user.
-      raise CheckpointError(f'unreadable checkpoint {path}: {type(e).__name__}: {e}') from e
+    meta = self.restore_meta(step)
     check_compatible(meta.get('config', {}), config, path)
     abstract = jax.tree.map(ocp.utils.to_shape_dtype_struct, target)
     try:

@@ -5,10 +5,10 @@ r"""Probe: the logged inverse loss (Eq. 9) of finished runs beside what predicti
 Why: metrics.jsonl's `inverse_loss` is Eq. 9, the sum over the H steps of a slice of Eq. 2 (itself a sum
 over action dimensions with the default `inverse_reduction=sum`). Read against one step's loss it looks
 like an inverse model that learned nothing; the fair floor is predicting zero on the run's own actions.
-This restores each workdir's last checkpoint (raw orbax tree; H from the config saved beside it), takes every
-stored action of the replay buffer, and prints H x mean_t sum_d a_t,d^2 (the predict-zero Eq. 9, uniform over the buffer; the
-logged loss is over prioritised samples) beside the last logged `inverse_loss`. Nothing here is used by
-the library. Result: BUILD_NOTES.md ("walker-walk from states").
+This restores each workdir's last checkpoint (raw orbax tree; H from the config saved beside it, read with
+Checkpointer.restore_meta), takes every stored action of the replay buffer, and prints
+H x mean_t sum_d a_t,d^2 (the predict-zero Eq. 9, uniform over the buffer; the logged loss is over
+prioritised samples) beside the last logged `inverse_loss`. Nothing here is used by the library. Result: BUILD_NOTES.md ("walker-walk from states").
 """
 import json
 import os
@@ -31,10 +31,10 @@ def main(argv):
         f'{"logged Eq.9":>11s} {"ratio":>6s}')
   for workdir in _WORKDIRS.value:
     ckpt = Checkpointer(workdir)
-    path = ckpt.path(ckpt.latest_step())
+    step = ckpt.latest_step()
+    path = ckpt.path(step)
+    horizon = ckpt.restore_meta(step)['config']['horizon']  # H, the slice length of Eq. 9
     ckpt.close()
-    with open(os.path.join(path, 'meta', 'metadata')) as f:
-      horizon = json.load(f)['config']['horizon']  # H, the slice length of Eq. 9
     state = ocp.StandardCheckpointer().restore(os.path.join(path, 'state'))
     action = np.asarray(state['replay']['action'])
     action = action.reshape(-1, action.shape[-1])
