@@ -1,0 +1,103 @@
+r"""Probe: the walker-walk-from-states tables of BUILD_NOTES.md, recomputed from the stored runs.
+
+  python experiments/probes/walker_states_table.py [--steps=40000,100000] [--rows]
+
+Why: BUILD_NOTES.md "walker-walk from states" quotes per-seed returns, means +- sd and Welch t tests of
+five planner variants over sessions 19-28; this recomputes them from the files in
+results/bench/walker_states_2026-12-18 so that a reader can check every number. A run is a file pair
+`<variant>_s<seed>_100k_{eval.csv,metrics.jsonl}` (`--env_steps=100000`; the 40k-only runs of sessions
+19-23 are left out). Per variant and step: each seed's 5-episode evaluation return, mean +- sd (ddof 1) and
+Welch's t test against `--reference` (two-sided p from the Welch-Satterthwaite degrees of freedom).
+`--rows` prints each run's row of the BUILD_NOTES per-run tables. Nothing here is used by the library.
+"""
+import csv
+import glob
+import json
+import os
+import re
+
+from absl import app
+from absl import flags
+import jax
+import numpy as np
+
+RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))),
+                       'results', 'bench', 'walker_states_2026-12-18')
+VARIANTS = {  # file prefix -> the flags of experiments/train.py beside --preset=cpu_state
+    'ccem': '--planner=ccem (the paper)',
+    'tdmpc': '--planner=tdmpc',
+    'values': '--planner=values',
+    'ccem_noinv': '--set=inverse_coef=0',
+    'tdmpc_int': '--planner=tdmpc --intrinsic',
+}
+
+_DIR = flags.DEFINE_string('dir', RESULTS, 'Folder of the stored runs.')
+_STEPS = flags.DEFINE_list('steps', ['40000', '100000'], 'Env steps to tabulate.')
+_REFERENCE = flags.DEFINE_enum('reference', 'tdmpc', list(VARIANTS), 'Variant the others are tested against.')
+_ROWS = flags.DEFINE_bool('rows', False, 'Also print every run\'s row of the per-run tables.')
+
+
+def welch(x, y):
+  """Welch's unequal-variance t test: (t, two-sided p, df) of mean(x) - mean(y)."""
+  x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+  vx, vy = x.var(ddof=1) / len(x), y.var(ddof=1) / len(y)
+  t = (x.mean() - y.mean()) / np.sqrt(vx + vy)
+  df = (vx + vy)**2 / (vx**2 / (len(x) - 1) + vy**2 / (len(y) - 1))
+  # P(|T| > |t|) for Student's t with df degrees of freedom: I_{df / (df + t^2)}(df / 2, 1 / 2).
+  with jax.default_device(jax.devices('cpu')[0]):
+    p = float(jax.scipy.special.betainc(df / 2, 0.5, df / (df + t**2)))
+  return float(t), p, float(df)
+
+
+def load(folder):
+  """{variant: {seed: {env_step: return}}} and {(variant, seed): metrics rows} of the 100k runs."""
+  returns, metrics = {}, {}
+  for path in sorted(glob.glob(os.path.join(folder, '*_s*_100k_eval.csv'))):
+    match = re.fullmatch(r'(.+)_s(\d+)_100k_eval\.csv', os.path.basename(path))
+    variant, seed = match.group(1), int(match.group(2))
+    with open(path) as f:
+      rows = list(csv.DictReader(f))
+    returns.setdefault(variant, {})[seed] = {int(r['env_step']): float(r['return']) for r in rows}
+    returns[variant][seed]['wall'] = float(rows[-1]['wall_time'])
+    with open(path.replace('_eval.csv', '_metrics.jsonl')) as f:
+      metrics[variant, seed] = [json.loads(line) for line in f]
+  return returns, metrics
+
+
+def run_row(variant, seed, evals, metrics):
+  """One row: 40k / 60k / 80k / 100k, mean of 90k-100k, last period's metrics, first eval >= 800, wall."""
+  last = [m for m in metrics if m['env_step'] == 100_000][-1]
+  first = next((s for s in sorted(k for k in evals if k != 'wall') if evals[s] >= 800), None)
+  cells = [f'{evals[s]:.0f}' for s in (40_000, 60_000, 80_000, 100_000)]
+  cells += [f'{np.mean([evals[s] for s in (90_000, 95_000, 100_000)]):.0f}', f'{last["latent_scale"]:.1f}',
+            f'{last["consistency_loss"]:.2f}', f'{last["planner_std"]:.3f}',
+            f'{first // 1000}k' if first else 'not by 100k', f'{evals["wall"]:.0f}']
+  return f'| {variant} | {seed} | ' + ' | '.join(cells) + ' |'
+
+
+def main(argv):
+  del argv
+  returns, metrics = load(_DIR.value)
+  missing = [v for v in VARIANTS if v not in returns]
+  if _REFERENCE.value in missing:
+    raise app.UsageError(f'no 100k runs of the reference {_REFERENCE.value!r} in {_DIR.value}')
+  for step in map(int, _STEPS.value):
+    print(f'\n{step // 1000}k env steps (reference {_REFERENCE.value})')
+    ref = [e[step] for e in returns[_REFERENCE.value].values()]
+    for variant, flags_ in VARIANTS.items():
+      if variant in missing:
+        continue
+      seeds = returns[variant]
+      x = [e[step] for e in seeds.values()]
+      cells = ' / '.join(f'{s}: {e[step]:.0f}' for s, e in seeds.items())
+      test = '' if variant == _REFERENCE.value else 'Welch t %.2f, p %.3f, df %.1f' % welch(x, ref)
+      print(f'  {variant:10s} {len(x)} seeds  {np.mean(x):4.0f} +- {np.std(x, ddof=1):3.0f}  {test:31s} '
+            f'[{cells}]  {flags_}')
+  if _ROWS.value:
+    print()
+    for (variant, seed), rows in sorted(metrics.items()):
+      print(run_row(variant, seed, returns[variant][seed], rows))
+
+
+if __name__ == '__main__':
+  app.run(main)

@@ -1,0 +1,37 @@
+"""experiments/probes/walker_states_table.py: Welch's t test and the per-run rows of BUILD_NOTES.md."""
+import json
+import os
+import sys
+
+import pytest
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
+                                'experiments', 'probes'))
+import walker_states_table  # pylint: disable=wrong-import-position
+
+
+def test_welch_matches_a_hand_computed_case():
+  # Means 11 and 1, variances 1 and 1, n = 3 each: se = sqrt(2 / 3), t = 10 / se,
+  # df = (2 / 3)^2 / (2 (1 / 3)^2 / 2) = 4.
+  t, p, df = walker_states_table.welch([10., 12., 11.], [0., 1., 2.])
+  assert t == pytest.approx(10 / (2 / 3)**0.5)
+  assert df == pytest.approx(4.0)
+  assert p == pytest.approx(2.552167e-4, rel=1e-4)  # scipy.stats.ttest_ind(equal_var=False)
+  t, p, df = walker_states_table.welch([1., 2., 3., 4.], [2., 4., 6., 8., 10.])
+  assert (t, p, df) == pytest.approx((-2.251436, 0.0691336, 5.520788), rel=1e-5)
+
+
+def test_rows_read_the_stored_run_files(tmp_path):
+  steps = range(5_000, 100_001, 5_000)
+  with open(tmp_path / 'ccem_s3_100k_eval.csv', 'w') as f:
+    f.write('env_step,seed,return,wall_time\n')
+    f.writelines(f'{s},3,{s / 100},{s / 10}\n' for s in steps)  # 800 first reached at 80k
+  with open(tmp_path / 'ccem_s3_100k_metrics.jsonl', 'w') as f:
+    for s in steps:
+      f.write(json.dumps({'env_step': s, 'latent_scale': 2.0, 'consistency_loss': 0.5,
+                          'planner_std': 0.25}) + '\n')
+  (tmp_path / 'ccem_s3_eval.csv').write_text('env_step,seed,return,wall_time\n40000,3,1.0,1.0\n')  # 40k run
+  returns, metrics = walker_states_table.load(str(tmp_path))
+  assert list(returns) == ['ccem'] and list(returns['ccem']) == [3]
+  row = walker_states_table.run_row('ccem', 3, returns['ccem'][3], metrics['ccem', 3])
+  assert row == '| ccem | 3 | 400 | 600 | 800 | 1000 | 950 | 2.0 | 0.50 | 0.250 | 80k | 10000 |'
