@@ -3,7 +3,7 @@ r"""Probe: the walker-walk-from-states tables of BUILD_NOTES.md, recomputed from
   python experiments/probes/walker_states_table.py [--steps=40000,100000] [--rows]
 
 Why: BUILD_NOTES.md "walker-walk from states" quotes per-seed returns, means +- sd and Welch t tests of
-five planner variants over sessions 19-28; this recomputes them from the files in
+six planner variants over sessions 19-29; this recomputes them from the files in
 results/bench/walker_states_2026-12-18 so that a reader can check every number. A run is a file pair
 `<variant>_s<seed>_100k_{eval.csv,metrics.jsonl}` (`--env_steps=100000`; the 40k-only runs of sessions
 19-23 are left out). Per variant and step: each seed's 5-episode evaluation return, mean +- sd (ddof 1) and
@@ -29,6 +29,7 @@ VARIANTS = {  # file prefix -> the flags of experiments/train.py beside --preset
     'values': '--planner=values',
     'ccem_noinv': '--set=inverse_coef=0',
     'tdmpc_int': '--planner=tdmpc --intrinsic',
+    'ccem_c033': '--set=intrinsic_weight=0.0333 (C / (H + 1))',
 }
 
 _DIR = flags.DEFINE_string('dir', RESULTS, 'Folder of the stored runs.')
