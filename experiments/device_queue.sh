@@ -1,20 +1,24 @@
 #!/bin/bash
 # paper.py queue (one worker) on the device tool's GPU for one command; nvidia-smi samples utilisation every 5 s.
 # Run after the tool's wheel prefix: HARD=440 LIMIT=400 bash experiments/device_queue.sh (HARD: kill after, s;
-# LIMIT: the queue's --time_limit_s). Session 12 ran the same commands as scratch/gpu_q1.sh.
+# LIMIT: the queue's --time_limit_s; MIN_START: its --min_start_s, default 150: on a session's last call set it
+# to a whole run's time, e.g. MIN_START=320, since a run cut short loses its checkpoint with the machine).
+# Session 12 ran the same commands as scratch/gpu_q1.sh.
 # Files land directly in $OUT (3 per run + smi.csv + q0.txt <= 8 files for two runs). A background loop
 # copies each run's eval.csv / metrics.jsonl every 10 s, so a kill by the tool still brings rows back.
-HARD=${HARD:-460}; LIMIT=${LIMIT:-420}
+HARD=${HARD:-460}; LIMIT=${LIMIT:-420}; MIN_START=${MIN_START:-150}
+touch /tmp/queue_call_start  # runs finished before this call are not copied again (8 files per command)
 nvidia-smi -L > $OUT/q0.txt 2>&1
 nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used,power.draw --format=csv -l 5 > $OUT/smi.csv 2>&1 &
 SMI=$!
-( while sleep 10; do for d in /tmp/*__*__s*-*/; do [ -d "$d" ] || continue; n=$(basename $d)
+( while sleep 10; do for d in /tmp/*__*__s*-*/; do [ -n "$(find $d -maxdepth 1 -name eval.csv \
+    -newer /tmp/queue_call_start)" ] || continue; n=$(basename $d)
     for p in eval.csv metrics.jsonl; do [ -f $d/$p ] && cp $d/$p $OUT/${n}__$p.tmp && mv $OUT/${n}__$p.tmp $OUT/${n}__$p; done
   done; done ) &
 CP=$!
 date -u >> $OUT/q0.txt
 timeout $HARD python3 experiments/paper.py queue --out=$OUT --workers=1 --worker=0 --update_ms=20 \
-  --time_limit_s=$LIMIT >> $OUT/q0.txt 2>&1
+  --time_limit_s=$LIMIT --min_start_s=$MIN_START >> $OUT/q0.txt 2>&1
 echo "rc=$?" >> $OUT/q0.txt; date -u >> $OUT/q0.txt
 kill $SMI $CP
 python3 -c 'import jax; print("jax", jax.__version__, jax.devices())' >> $OUT/q0.txt 2>&1

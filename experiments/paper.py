@@ -68,8 +68,11 @@ _WORKERS = flags.DEFINE_integer('workers', 1, 'queue: processes sharing the queu
 _WORKER = flags.DEFINE_integer('worker', 0, 'queue: this process\'s index, 0 .. workers - 1.')
 _SPLIT = flags.DEFINE_bool('split_seeds', False, 'Train the seeds as 1-seed runs one after another (each '
                             'its own run folder and files, resumed separately), instead of one vmapped run.')
-_MIN_START = flags.DEFINE_float('min_start_s', 150, 'With --split_seeds: start no further seed with less '
-                                'than this many seconds of --time_limit_s left (a first period always runs).')
+_MIN_START = flags.DEFINE_float('min_start_s', 150, 'With --split_seeds and in queue mode: start no further '
+                                'run with less than this many seconds of --time_limit_s left (the call\'s '
+                                'first run always starts). A run\'s checkpoint lives on the machine, so on '
+                                'the last call a machine gets, set it to a whole run\'s time (cartpole on '
+                                'an H200: about 310 s) to start no run that cannot finish.')
 _WORKROOT = flags.DEFINE_string('workroot', '/tmp', 'Run folders live here (<workroot>/<run name>).')
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -122,25 +125,30 @@ def finished(workdir: str, chunks: int) -> bool:
 def run(configs, out: str, workroot: str, time_limit_s: float, min_start_s: float,
         update_s: float | None) -> None:
   """Trains each (config, run name) of `configs` in turn in <workroot>/<run name>, resuming what an
-  earlier call left and skipping finished runs, and copies each run's files to `out`. Later runs wait
+  earlier call left, and copies the files of each run it trains to `out`; a run finished (or diverged)
+  before this call is skipped, its files not copied again (the call that finished it brought them back,
+  and the device tool returns at most 8 files per command). Later runs wait
   for the next call once one stops at the time limit, or when less than `min_start_s` is left. A run that
   diverges is reported (<out>/<name>__diverged.txt, and a DIVERGED file in its folder that later calls
   skip) and the next run goes on: it would diverge again from its last checkpoint."""
   from ccem_jax import train
   start = time.time()
-  for i, (config, name) in enumerate(configs):
+  started = 0  # runs this call has trained: the first always starts
+  for config, name in configs:
     workdir = os.path.join(workroot, name)
     chunks = config.env_steps // config.eval_every
     diverged = os.path.join(workdir, 'DIVERGED')
-    done = finished(workdir, chunks) or os.path.exists(diverged)
+    if finished(workdir, chunks) or os.path.exists(diverged):
+      print(f'{name}: finished in an earlier call, skipped', flush=True)
+      continue
     left = time_limit_s - (time.time() - start)
-    if not done and i > 0 and left < min_start_s:
+    if started and left < min_start_s:
       print(f'{name}: not started, {left:.0f} s of the time limit left (min_start_s={min_start_s:g}); '
             'the same command continues it', flush=True)
       return
+    started += 1
     try:
-      if not done:
-        train.train_and_evaluate(config, workdir, resume=True, time_limit_s=left, update_s=update_s)
+      train.train_and_evaluate(config, workdir, resume=True, time_limit_s=left, update_s=update_s)
     except train.DivergenceError as e:
       print(f'{name}: {e}', flush=True)
       with open(diverged, 'w') as f:

@@ -106,6 +106,24 @@ def test_split_seed_runs_go_one_after_another_resume_and_skip_finished(tmp_path,
   with open(os.path.join(out, 'cartpole-swingup__ccem__s1-1__config.json')) as f:  # how it was made
     made = json.load(f)
   assert (made['seed'], made['num_seeds'], made['env_steps']) == (1, 1, 30_000) and made['device']
+  # A call after both finished trains nothing and copies nothing again (the tool returns 8 files a command).
+  again = str(tmp_path / 'out_again')
+  paper.run(configs, again, root, time_limit_s=500, min_start_s=100, update_s=None)
+  assert len(fake.calls) == 4 and not os.path.exists(again)
+
+
+def test_finished_runs_do_not_count_as_the_first_run_of_a_call(tmp_path, monkeypatch):
+  from ccem_jax import train
+  fake = _FakeTraining(periods=3)
+  monkeypatch.setattr(train, 'train_and_evaluate', fake.train)
+  monkeypatch.setattr(paper, 'finished', fake.finished)
+  configs, root = _split_configs([0, 1]), str(tmp_path / 'runs')
+  paper.run(configs[:1], str(tmp_path / 'out'), root, time_limit_s=500, min_start_s=100, update_s=None)
+  # Less than min_start_s of limit: seed 1 still starts, as the call's first run (seed 0 is skipped).
+  paper.run(configs, str(tmp_path / 'out2'), root, time_limit_s=50, min_start_s=100, update_s=None)
+  assert [c[0] for c in fake.calls] == ['cartpole-swingup__ccem__s0-0', 'cartpole-swingup__ccem__s1-1']
+  assert sorted(os.listdir(tmp_path / 'out2')) == [f'cartpole-swingup__ccem__s1-1__{p}'
+                                                  for p in ('config.json', 'eval.csv')]
 
 
 def test_a_later_seed_is_not_started_without_min_start_s_left(tmp_path, monkeypatch, capsys):
