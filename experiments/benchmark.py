@@ -144,8 +144,9 @@ def bench_update():
             'encoder_map': agent.update_encoder_map}
     for way in (_UPDATE_WAYS.value if seeds > 1 else ['vmap']):
       update = jax.jit(ways[way])
-      # The whole new state is returned: returning only a loss would let XLA drop the backward pass.
-      seconds = _time(jax.jit(lambda s: update(s, batches, keys)), states)
+      # The whole new state is returned: returning only a loss would let XLA drop the backward pass. The
+      # batch is an argument, as in training: closed over, it was a ~100 MB constant in the HLO (B = 256).
+      seconds = _time(update, states, batches, keys)
       note = (f'{seeds} seed(s), seed_update={way}; {flops / 1e9:.1f} GFLOP per seed (XLA cost analysis)'
               if seeds > 1 else f'1 seed; {flops / 1e9:.1f} GFLOP (XLA cost analysis)')
       if peak:
