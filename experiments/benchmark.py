@@ -106,7 +106,7 @@ def bench_plan():
 def bench_update():
   import jax
   import jax.numpy as jnp
-  from ccem_jax import agent as agent_lib, networks
+  from ccem_jax import agent as agent_lib, networks, train
   from profile_ops import update_batch
   config = _config(obs=_OBS.value, batch_size=_UPDATE_BATCH.value)
   obs_shape = (84, 84, 9) if config.obs == 'pixels' else (5,)
@@ -142,13 +142,14 @@ def bench_update():
     ways = {'vmap': jax.vmap(agent.update),
             'map': lambda s, b, k: jax.lax.map(lambda a: agent.update(*a), (s, b, k)),
             'encoder_map': agent.update_encoder_map}
-    for way in (_UPDATE_WAYS.value if seeds > 1 else ['vmap']):
+    # 1 seed: the way training runs it (seed_update auto: map on GPU, vmap elsewhere).
+    for way in (_UPDATE_WAYS.value if seeds > 1 else [train.resolve_seed_update(config.seed_update)]):
       update = jax.jit(ways[way])
       # The whole new state is returned: returning only a loss would let XLA drop the backward pass. The
       # batch is an argument, as in training: closed over, it was a ~100 MB constant in the HLO (B = 256).
       seconds = _time(update, states, batches, keys)
       note = (f'{seeds} seed(s), seed_update={way}; {flops / 1e9:.1f} GFLOP per seed (XLA cost analysis)'
-              if seeds > 1 else f'1 seed; {flops / 1e9:.1f} GFLOP (XLA cost analysis)')
+              if seeds > 1 else f'1 seed, seed_update={way}; {flops / 1e9:.1f} GFLOP (XLA cost analysis)')
       if peak:
         bf16 = config.encoder_dtype == 'bfloat16'
         rate = peak[2] if bf16 else peak[1]
