@@ -139,7 +139,7 @@ def run(configs, out: str, workroot: str, time_limit_s: float, min_start_s: floa
     chunks = config.env_steps // config.eval_every
     diverged = os.path.join(workdir, 'DIVERGED')
     if finished(workdir, chunks) or os.path.exists(diverged):
-      print(f'{name}: finished in an earlier call, skipped', flush=True)
+      print(f'{name}: finished or diverged in an earlier call, skipped', flush=True)
       continue
     left = time_limit_s - (time.time() - start)
     if started and left < min_start_s:

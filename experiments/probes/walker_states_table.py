@@ -3,7 +3,7 @@ r"""Probe: the walker-walk-from-states tables of BUILD_NOTES.md, recomputed from
   python experiments/probes/walker_states_table.py [--steps=40000,100000] [--rows]
 
 Why: BUILD_NOTES.md "walker-walk from states" quotes per-seed returns, means +- sd and Welch t tests of
-six planner variants over sessions 19-29; this recomputes them from the files in
+six planner variants over sessions 19-31; this recomputes them from the files in
 results/bench/walker_states_2026-12-18 so that a reader can check every number. A run is a file pair
 `<variant>_s<seed>_100k_{eval.csv,metrics.jsonl}` (`--env_steps=100000`; the 40k-only runs of sessions
 19-23 are left out). Per variant and step: each seed's 5-episode evaluation return, mean +- sd (ddof 1) and
