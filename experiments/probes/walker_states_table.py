@@ -88,7 +88,7 @@ def main(argv):
     for variant, flags_ in VARIANTS.items():
       if variant in missing:
         continue
-      seeds = returns[variant]
+      seeds = dict(sorted(returns[variant].items()))  # by seed number, not by file name
       x = [e[step] for e in seeds.values()]
       cells = ' / '.join(f'{s}: {e[step]:.0f}' for s, e in seeds.items())
       test = '' if variant == _REFERENCE.value else 'Welch t %.2f, p %.3f, df %.1f' % welch(x, ref)
