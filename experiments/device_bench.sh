@@ -4,7 +4,8 @@
 # (probes/scan_unroll.py) and whether the MJX step's nested jits are inlined on the GPU
 # (probes/nested_jit_inlined.py), all not yet measured; then, measured on an H200 in session 31 (BUILD_NOTES.md
 # "GPU, session 31"), the update with per-loss vs shared encoder Adam and with bfloat16 convs (#5), the replay's
-# flat vs two-level sampler (probes/per_cdf_precision.py) and the dm_control backend with 1 seed. Run after the tool's wheel prefix:
+# flat vs two-level sampler (probes/per_cdf_precision.py) and the dm_control backend with 1 seed.
+# Run after the tool's wheel prefix:
 #   DEADLINE=540 bash experiments/device_bench.sh
 # DEADLINE (s) bounds the whole script; a step starts only with 30 s left and is cut at its own cap or the
 # deadline. Out: $OUT/bench.txt (log, printed tables) and one JSON of rows per benchmark step (5 files).
