@@ -1,10 +1,10 @@
 #!/bin/bash
-# The GPU measurements for one device command, those still open first (a short DEADLINE drops the last):
-# the dm_control backend end to end with 5 seeds (#4's last row), every lax.scan rolled vs unrolled
-# (probes/scan_unroll.py) and whether the MJX step's nested jits are inlined on the GPU
-# (probes/nested_jit_inlined.py), all not yet measured; then, measured on an H200 in session 31 (BUILD_NOTES.md
-# "GPU, session 31"), the update with per-loss vs shared encoder Adam and with bfloat16 convs (#5), the replay's
-# flat vs two-level sampler (probes/per_cdf_precision.py) and the dm_control backend with 1 seed.
+# The GPU measurements for one device command, all measured on H200s in sessions 31-32 (BUILD_NOTES.md "GPU,
+# session 31" and "GPU, session 32"); run again to re-measure on another card, in this order (a short DEADLINE
+# drops the last): the update with per-loss vs shared encoder Adam and with bfloat16 convs (#5; session 32's
+# card ran per-loss and bfloat16 with the fixed benchmark, not shared), the dm_control backend end to end with 5 and 1 seeds (#4), every
+# lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's nested jits are inlined
+# (probes/nested_jit_inlined.py) and the replay's flat vs two-level sampler (probes/per_cdf_precision.py).
 # Run after the tool's wheel prefix:
 #   DEADLINE=540 bash experiments/device_bench.sh
 # DEADLINE (s) bounds the whole script; a step starts only with 30 s left and is cut at its own cap or the
@@ -22,18 +22,18 @@ step() {  # step NAME CAP_S COMMAND...
 nvidia-smi -L > $LOG 2>&1
 B="python3 experiments/benchmark.py"
 P="python3 experiments/probes/scan_unroll.py"
-step train_dmc_5 400 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
-  --train_seeds=5 --json_out=$OUT/train_dmc_5.json
-step scan_rolled 90 $P --unroll=false
-step scan_unrolled 90 $P --unroll=true
-step nested_jit 60 python3 experiments/probes/nested_jit_inlined.py
 step update_per_loss 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_adam=per_loss \
   --json_out=$OUT/update_per_loss.json
 step update_shared 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_adam=shared \
   --json_out=$OUT/update_shared.json
 step update_bf16 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_dtype=bfloat16 \
   --json_out=$OUT/update_bf16.json
-step per_sampler 45 python3 experiments/probes/per_cdf_precision.py --episodes=100 --steps=250
+step train_dmc_5 400 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
+  --train_seeds=5 --json_out=$OUT/train_dmc_5.json
 step train_dmc_1 200 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
   --train_seeds=1 --json_out=$OUT/train_dmc_1.json
+step scan_rolled 90 $P --unroll=false
+step scan_unrolled 90 $P --unroll=true
+step nested_jit 60 python3 experiments/probes/nested_jit_inlined.py
+step per_sampler 45 python3 experiments/probes/per_cdf_precision.py --episodes=100 --steps=250
 echo "== done $(date -u +%H:%M:%S), $(left) s of DEADLINE left" >> $LOG
