@@ -2,9 +2,9 @@
 # The GPU measurements for one device command, all measured on H200s in sessions 31-32 (BUILD_NOTES.md "GPU,
 # session 31" and "GPU, session 32"); run again to re-measure on another card, in this order (a short DEADLINE
 # drops the last): the update with per-loss vs shared encoder Adam and with bfloat16 convs (#5; session 32's
-# card ran per-loss and bfloat16 with the fixed benchmark, not shared), the dm_control backend end to end with 5 and 1 seeds (#4), every
-# lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's nested jits are inlined
-# (probes/nested_jit_inlined.py) and the replay's flat vs two-level sampler (probes/per_cdf_precision.py).
+# card ran per-loss and bfloat16 with the fixed benchmark, not shared), the dm_control backend end to end with
+# 5 and 1 seeds (#4), every lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's nested
+# jits are inlined (probes/nested_jit_inlined.py) and the replay's flat vs two-level sampler (probes/per_cdf_precision.py).
 # Run after the tool's wheel prefix:
 #   DEADLINE=540 bash experiments/device_bench.sh
 # DEADLINE (s) bounds the whole script; a step starts only with 30 s left and is cut at its own cap or the
