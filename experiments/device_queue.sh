@@ -1,12 +1,13 @@
 #!/bin/bash
-# paper.py queue (one worker) on the device tool's GPU for one command; nvidia-smi samples utilisation every 5 s.
+# paper.py queue on the device tool's GPU for one command; nvidia-smi samples utilisation every 5 s.
 # Run after the tool's wheel prefix: HARD=440 LIMIT=400 bash experiments/device_queue.sh (HARD: kill after, s;
 # LIMIT: the queue's --time_limit_s; MIN_START: its --min_start_s, default 150: on a session's last call set it
-# to a whole run's time, e.g. MIN_START=320, since a run cut short loses its checkpoint with the machine).
+# to a whole run's time, e.g. MIN_START=320, since a run cut short loses its checkpoint with the machine;
+# WORKERS: processes sharing the GPU, default 1; with 2, MIN_START=320 keeps it to two runs, 8 files).
 # Session 12 ran the same commands as scratch/gpu_q1.sh.
 # Files land directly in $OUT (3 per run + smi.csv + q0.txt <= 8 files for two runs). A background loop
 # copies each run's eval.csv / metrics.jsonl every 10 s, so a kill by the tool still brings rows back.
-HARD=${HARD:-460}; LIMIT=${LIMIT:-420}; MIN_START=${MIN_START:-150}
+HARD=${HARD:-460}; LIMIT=${LIMIT:-420}; MIN_START=${MIN_START:-150}; WORKERS=${WORKERS:-1}
 touch /tmp/queue_call_start  # runs finished before this call are not copied again (8 files per command)
 nvidia-smi -L > $OUT/q0.txt 2>&1
 nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used,power.draw --format=csv -l 5 > $OUT/smi.csv 2>&1 &
@@ -17,9 +18,17 @@ SMI=$!
   done; done ) &
 CP=$!
 date -u >> $OUT/q0.txt
-timeout $HARD python3 experiments/paper.py queue --out=$OUT --workers=1 --worker=0 --update_ms=20 \
-  --time_limit_s=$LIMIT --min_start_s=$MIN_START >> $OUT/q0.txt 2>&1
-echo "rc=$?" >> $OUT/q0.txt; date -u >> $OUT/q0.txt
+# WORKERS=2: two processes share the GPU, each training every second queued run (paper.py --workers); their
+# logs go to /tmp and are appended to q0.txt at the end (3 files per run: two runs + smi.csv + q0.txt = 8).
+for ((w = 0; w < WORKERS; w++)); do
+  ( timeout $HARD python3 experiments/paper.py queue --out=$OUT --workers=$WORKERS --worker=$w --update_ms=20 \
+      --time_limit_s=$LIMIT --min_start_s=$MIN_START > /tmp/queue_w$w.txt 2>&1
+    echo "worker $w rc=$? at $(date -u)" >> /tmp/queue_w$w.txt ) &
+  PIDS+=($!)
+done
+wait "${PIDS[@]}"
+for ((w = 0; w < WORKERS; w++)); do echo "== worker $w" >> $OUT/q0.txt; cat /tmp/queue_w$w.txt >> $OUT/q0.txt; done
+date -u >> $OUT/q0.txt
 kill $SMI $CP
 python3 -c 'import jax; print("jax", jax.__version__, jax.devices())' >> $OUT/q0.txt 2>&1
 ls -la $OUT >> $OUT/q0.txt
