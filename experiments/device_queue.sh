@@ -3,7 +3,8 @@
 # Run after the tool's wheel prefix: HARD=440 LIMIT=400 bash experiments/device_queue.sh (HARD: kill after, s;
 # LIMIT: the queue's --time_limit_s; MIN_START: its --min_start_s, default 150: on a session's last call set it
 # to a whole run's time, e.g. MIN_START=320, since a run cut short loses its checkpoint with the machine;
-# WORKERS: processes sharing the GPU, default 1; with 2, MIN_START=320 keeps it to two runs, 8 files).
+# WORKERS: processes sharing the GPU, default 1; with 2, MIN_START=320 keeps it to two runs, 8 files; on an
+# H200 two ran at half speed each, 1.04x one's throughput: BUILD_NOTES "GPU, session 33").
 # Session 12 ran the same commands as scratch/gpu_q1.sh.
 # Files land directly in $OUT (3 per run + smi.csv + q0.txt <= 8 files for two runs). A background loop
 # copies each run's eval.csv / metrics.jsonl every 10 s, so a kill by the tool still brings rows back.
