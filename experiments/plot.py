@@ -2,7 +2,8 @@ r"""Learning curves (mean +- std over seeds) from one or more run folders, to a 
 
   python experiments/plot.py --runs=runs/ccem,runs/tdmpc --out=curves.png [--title=cartpole-swingup]
 
-Each run folder holds the eval.csv written by experiments/train.py; its folder name labels the curve.
+Each run folder holds the eval.csv written by experiments/train.py; its folder name and seed count label the
+curve.
 """
 import csv
 import os
@@ -35,6 +36,12 @@ def read_curve(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
   return steps, mean, std
 
 
+def num_seeds(path: str) -> int:
+  """How many seeds `path` (an eval.csv) has rows of."""
+  with open(path, newline='') as f:
+    return len({row['seed'] for row in csv.DictReader(f)})
+
+
 def plot_runs(runs: list[str], out: str, title: str | None = None, points=None) -> None:
   """Draws each run's curve; `points` = {label: (env_step, mean, std)} adds reference error bars."""
   import matplotlib
@@ -43,7 +50,9 @@ def plot_runs(runs: list[str], out: str, title: str | None = None, points=None) 
   fig, ax = plt.subplots(figsize=(5, 3.5), dpi=120)
   for run in runs:
     steps, mean, std = read_curve(os.path.join(run, 'eval.csv'))
-    line, = ax.plot(steps, mean, label=os.path.basename(os.path.normpath(run)))
+    seeds = num_seeds(os.path.join(run, 'eval.csv'))
+    line, = ax.plot(steps, mean, label=f'{os.path.basename(os.path.normpath(run))} ({seeds} '
+                    f'seed{"s" if seeds > 1 else ""})')
     ax.fill_between(steps, mean - std, mean + std, alpha=0.2, color=line.get_color())
   for label, (step, mean, std) in (points or {}).items():
     ax.errorbar([step], [mean], yerr=[std], fmt='o', capsize=3, label=label)

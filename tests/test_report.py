@@ -28,3 +28,12 @@ def test_table_reports_mean_std_and_seeds_at_100k_and_lists_labelled_runs_apart(
   assert '| cheetah-run | 362 ± 37 | 274 ± 69 | not run |' in table
   assert '| cartpole-swingup | ccem.bf16 | 250, 1 seed (at 50k) |' in table
   assert (tmp_path / 'cartpole-swingup.png').exists() and not (tmp_path / 'cheetah-run.png').exists()
+
+
+def test_curve_mean_std_and_seed_count_from_an_eval_csv(tmp_path):
+  from plot import num_seeds, read_curve  # pylint: disable=import-outside-toplevel
+  path = str(tmp_path / 'eval.csv')
+  _eval(path, [(10_000, 0, 100), (10_000, 1, 300), (20_000, 0, 500), (20_000, 2, 700)])
+  steps, mean, std = read_curve(path)
+  assert steps.tolist() == [10_000, 20_000] and mean.tolist() == [200, 600] and std.tolist() == [100, 100]
+  assert num_seeds(path) == 3
