@@ -8,7 +8,9 @@ results/bench/walker_states_2026-12-18 so that a reader can check every number. 
 `<variant>_s<seed>_100k_{eval.csv,metrics.jsonl}` (`--env_steps=100000`; the 40k-only runs of sessions
 19-23 are left out). Per variant and step: each seed's 5-episode evaluation return, mean +- sd (ddof 1) and
 Welch's t test against `--reference` (two-sided p from the Welch-Satterthwaite degrees of freedom).
-`--rows` prints each run's row of the BUILD_NOTES per-run tables. Nothing here is used by the library.
+`--rows` prints each run's row of the BUILD_NOTES per-run tables (walker's columns). `--dir` takes any folder
+of such file pairs, e.g. results/bench/cheetah_states_2026-12-20 (cheetah-run, session 33) with
+`--steps=50000,100000`. Nothing here is used by the library.
 """
 import csv
 import glob
