@@ -5,10 +5,14 @@
 # to a whole run's time, e.g. MIN_START=320, since a run cut short loses its checkpoint with the machine;
 # WORKERS: processes sharing the GPU, default 1; with 2, MIN_START=320 keeps it to two runs, 8 files; on an
 # H200 two ran at half speed each, 1.04x one's throughput: BUILD_NOTES "GPU, session 33").
+# RUN: instead of the queue, `paper.py run $RUN --split_seeds --set=physics=host` (the queue's physics), e.g.
+# RUN='--task=cartpole-swingup --variant=tdmpc --seed=1 --num_seeds=2' MIN_START=250: named 1-seed runs one
+# after another, for a budget too short for the queue's next run (one worker only).
 # Session 12 ran the same commands as scratch/gpu_q1.sh.
 # Files land directly in $OUT (3 per run + smi.csv + q0.txt <= 8 files for two runs). A background loop
 # copies each run's eval.csv / metrics.jsonl every 10 s, so a kill by the tool still brings rows back.
-HARD=${HARD:-460}; LIMIT=${LIMIT:-420}; MIN_START=${MIN_START:-150}; WORKERS=${WORKERS:-1}
+HARD=${HARD:-460}; LIMIT=${LIMIT:-420}; MIN_START=${MIN_START:-150}; WORKERS=${WORKERS:-1}; RUN=${RUN:-}
+if [ -n "$RUN" ] && [ "$WORKERS" != 1 ]; then echo "invalid WORKERS=$WORKERS with RUN: allowed 1" >&2; exit 2; fi
 touch /tmp/queue_call_start  # runs finished before this call are not copied again (8 files per command)
 nvidia-smi -L > $OUT/q0.txt 2>&1
 nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used,power.draw --format=csv -l 5 > $OUT/smi.csv 2>&1 &
@@ -22,7 +26,9 @@ date -u >> $OUT/q0.txt
 # WORKERS=2: two processes share the GPU, each training every second queued run (paper.py --workers); their
 # logs go to /tmp and are appended to q0.txt at the end (3 files per run: two runs + smi.csv + q0.txt = 8).
 for ((w = 0; w < WORKERS; w++)); do
-  ( timeout $HARD python3 experiments/paper.py queue --out=$OUT --workers=$WORKERS --worker=$w --update_ms=20 \
+  if [ -n "$RUN" ]; then MODE="run $RUN --split_seeds --set=physics=host"
+  else MODE="queue --workers=$WORKERS --worker=$w"; fi
+  ( timeout $HARD python3 experiments/paper.py $MODE --out=$OUT --update_ms=20 \
       --time_limit_s=$LIMIT --min_start_s=$MIN_START > /tmp/queue_w$w.txt 2>&1
     echo "worker $w rc=$? at $(date -u)" >> /tmp/queue_w$w.txt ) &
   PIDS+=($!)
