@@ -35,3 +35,11 @@ def test_rows_read_the_stored_run_files(tmp_path):
   assert list(returns) == ['ccem'] and list(returns['ccem']) == [3]
   row = walker_states_table.run_row('ccem', 3, returns['ccem'][3], metrics['ccem', 3])
   assert row == '| ccem | 3 | 400 | 600 | 800 | 1000 | 950 | 2.0 | 0.50 | 0.250 | 80k | 10000 |'
+
+
+def test_mean_from_averages_the_evaluations_from_a_step_on():
+  evals = {80_000: 100.0, 85_000: 200.0, 90_000: 600.0, 75_000: 5000.0, 'wall': 9.0}
+  assert walker_states_table.mean_from(evals, 80_000) == pytest.approx(300.0)
+  assert walker_states_table.mean_from(evals, 90_000) == pytest.approx(600.0)
+  with pytest.raises(ValueError, match='mean_from=95000'):
+    walker_states_table.mean_from(evals, 95_000)

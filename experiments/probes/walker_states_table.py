@@ -10,7 +10,9 @@ results/bench/walker_states_2026-12-18 so that a reader can check every number. 
 Welch's t test against `--reference` (two-sided p from the Welch-Satterthwaite degrees of freedom).
 `--rows` prints each run's row of the BUILD_NOTES per-run tables (walker's columns). `--dir` takes any folder
 of such file pairs, e.g. results/bench/cheetah_states_2026-12-20 (cheetah-run, session 33) with
-`--steps=50000,100000`. Nothing here is used by the library.
+`--steps=50000,100000`. `--mean_from=80000` adds the same table for each seed's mean over its evaluations from
+that step on (reacher-easy's measure, written down before the runs of
+results/bench/reacher_states_confirm_2026-12-20). Nothing here is used by the library.
 """
 import csv
 import glob
@@ -38,6 +40,8 @@ _DIR = flags.DEFINE_string('dir', RESULTS, 'Folder of the stored runs.')
 _STEPS = flags.DEFINE_list('steps', ['40000', '100000'], 'Env steps to tabulate.')
 _REFERENCE = flags.DEFINE_enum('reference', 'tdmpc', list(VARIANTS), 'Variant the others are tested against.')
 _ROWS = flags.DEFINE_bool('rows', False, 'Also print every run\'s row of the per-run tables.')
+_MEAN_FROM = flags.DEFINE_integer('mean_from', None, 'Also tabulate each seed\'s mean return over its '
+                                  'evaluations at this env step and later.')
 
 
 def welch(x, y):
@@ -67,6 +71,14 @@ def load(folder):
   return returns, metrics
 
 
+def mean_from(evals, start):
+  """Mean return of the evaluations at env step `start` and later (`evals`: {env_step: return, 'wall': s})."""
+  steps = [s for s in evals if s != 'wall' and s >= start]
+  if not steps:
+    raise ValueError(f'invalid mean_from={start}: no evaluation at or after it (last {max(evals.keys() - {"wall"})})')
+  return float(np.mean([evals[s] for s in steps]))
+
+
 def run_row(variant, seed, evals, metrics):
   """One row: 40k / 60k / 80k / 100k, mean of 90k-100k, last period's metrics, first eval >= 800, wall."""
   last = [m for m in metrics if m['env_step'] == 100_000][-1]
@@ -84,15 +96,25 @@ def main(argv):
   missing = [v for v in VARIANTS if v not in returns]
   if _REFERENCE.value in missing:
     raise app.UsageError(f'no 100k runs of the reference {_REFERENCE.value!r} in {_DIR.value}')
-  for step in map(int, _STEPS.value):
-    print(f'\n{step // 1000}k env steps (reference {_REFERENCE.value})')
-    ref = [e[step] for e in returns[_REFERENCE.value].values()]
+  tables = [(f'{step // 1000}k env steps', lambda e, step=step: e[step]) for step in map(int, _STEPS.value)]
+  if _MEAN_FROM.value is not None:
+    try:  # every run has an evaluation at or after the step, before anything is printed
+      for seeds in returns.values():
+        for evals in seeds.values():
+          mean_from(evals, _MEAN_FROM.value)
+    except ValueError as e:
+      raise app.UsageError(str(e)) from None
+    tables.append((f'mean of the evaluations from {_MEAN_FROM.value // 1000}k env steps on',
+                   lambda e: mean_from(e, _MEAN_FROM.value)))
+  for title, measure in tables:
+    print(f'\n{title} (reference {_REFERENCE.value})')
+    ref = [measure(e) for e in returns[_REFERENCE.value].values()]
     for variant, flags_ in VARIANTS.items():
       if variant in missing:
         continue
       seeds = dict(sorted(returns[variant].items()))  # by seed number, not by file name
-      x = [e[step] for e in seeds.values()]
-      cells = ' / '.join(f'{s}: {e[step]:.0f}' for s, e in seeds.items())
+      x = [measure(e) for e in seeds.values()]
+      cells = ' / '.join(f'{s}: {v:.0f}' for s, v in zip(seeds, x))
       test = '' if variant == _REFERENCE.value else 'Welch t %.2f, p %.3f, df %.1f' % welch(x, ref)
       print(f'  {variant:10s} {len(x)} seeds  {np.mean(x):4.0f} +- {np.std(x, ddof=1):3.0f}  {test:31s} '
             f'[{cells}]  {flags_}')
