@@ -84,7 +84,7 @@ def run_row(variant, seed, evals, metrics):
   last = [m for m in metrics if m['env_step'] == 100_000][-1]
   first = next((s for s in sorted(k for k in evals if k != 'wall') if evals[s] >= 800), None)
   cells = [f'{evals[s]:.0f}' for s in (40_000, 60_000, 80_000, 100_000)]
-  cells += [f'{np.mean([evals[s] for s in (90_000, 95_000, 100_000)]):.0f}', f'{last["latent_scale"]:.1f}',
+  cells += [f'{mean_from(evals, 90_000):.0f}', f'{last["latent_scale"]:.1f}',
             f'{last["consistency_loss"]:.2f}', f'{last["planner_std"]:.3f}',
             f'{first // 1000}k' if first else 'not by 100k', f'{evals["wall"]:.0f}']
   return f'| {variant} | {seed} | ' + ' | '.join(cells) + ' |'
