@@ -40,6 +40,9 @@ _DIR = flags.DEFINE_string('dir', RESULTS, 'Folder of the stored runs.')
 _STEPS = flags.DEFINE_list('steps', ['40000', '100000'], 'Env steps to tabulate.')
 _REFERENCE = flags.DEFINE_enum('reference', 'tdmpc', list(VARIANTS), 'Variant the others are tested against.')
 _ROWS = flags.DEFINE_bool('rows', False, 'Also print every run\'s row of the per-run tables.')
+_RUN_STEPS = flags.DEFINE_integer('run_steps', 100_000, 'Length of the stored runs: files '
+                                  '`<variant>_s<seed>_<run_steps // 1000>k_*` (20000 for '
+                                  'results/bench/ball_in_cup_states_early_2026-12-22).')
 _MEAN_FROM = flags.DEFINE_integer('mean_from', None, 'Also tabulate each seed\'s mean return over its '
                                   'evaluations at this env step and later.')
 
@@ -56,11 +59,12 @@ def welch(x, y):
   return float(t), p, float(df)
 
 
-def load(folder):
-  """{variant: {seed: {env_step: return}}} and {(variant, seed): metrics rows} of the 100k runs."""
+def load(folder, run_steps=100_000):
+  """{variant: {seed: {env_step: return}}} and {(variant, seed): metrics rows} of the runs of `run_steps`."""
   returns, metrics = {}, {}
-  for path in sorted(glob.glob(os.path.join(folder, '*_s*_100k_eval.csv'))):
-    match = re.fullmatch(r'(.+)_s(\d+)_100k_eval\.csv', os.path.basename(path))
+  tag = f'{run_steps // 1000}k'
+  for path in sorted(glob.glob(os.path.join(folder, f'*_s*_{tag}_eval.csv'))):
+    match = re.fullmatch(rf'(.+)_s(\d+)_{tag}_eval\.csv', os.path.basename(path))
     variant, seed = match.group(1), int(match.group(2))
     with open(path) as f:
       rows = list(csv.DictReader(f))
@@ -92,10 +96,10 @@ def run_row(variant, seed, evals, metrics):
 
 def main(argv):
   del argv
-  returns, metrics = load(_DIR.value)
+  returns, metrics = load(_DIR.value, _RUN_STEPS.value)
   missing = [v for v in VARIANTS if v not in returns]
   if _REFERENCE.value in missing:
-    raise app.UsageError(f'no 100k runs of the reference {_REFERENCE.value!r} in {_DIR.value}')
+    raise app.UsageError(f'no {_RUN_STEPS.value // 1000}k runs of the reference {_REFERENCE.value!r} in {_DIR.value}')
   tables = [(f'{step // 1000}k env steps', lambda e, step=step: e[step]) for step in map(int, _STEPS.value)]
   if _MEAN_FROM.value is not None:
     try:  # every run has an evaluation at or after the step, before anything is printed
