@@ -12,7 +12,8 @@ Welch's t test against `--reference` (two-sided p from the Welch-Satterthwaite d
 of such file pairs, e.g. results/bench/cheetah_states_2026-12-20 (cheetah-run, session 33) with
 `--steps=50000,100000`. `--mean_from=80000` adds the same table for each seed's mean over its evaluations from
 that step on (reacher-easy's measure, written down before the runs of
-results/bench/reacher_states_confirm_2026-12-20). Nothing here is used by the library.
+results/bench/reacher_states_confirm_2026-12-20). `--run_steps=20000` reads 20k-env-step runs
+(`<variant>_s<seed>_20k_*`, results/bench/ball_in_cup_states_early_2026-12-22). Nothing here is used by the library.
 """
 import csv
 import glob
