@@ -37,6 +37,18 @@ def test_rows_read_the_stored_run_files(tmp_path):
   assert row == '| ccem | 3 | 400 | 600 | 800 | 1000 | 950 | 2.0 | 0.50 | 0.250 | 80k | 10000 |'
 
 
+def test_load_reads_only_the_runs_of_the_given_length(tmp_path):
+  header = 'env_step,seed,return,wall_time\n'
+  (tmp_path / 'tdmpc_s5_20k_eval.csv').write_text(header + '5000,5,10.0,1.0\n20000,5,900.0,4.0\n')
+  (tmp_path / 'tdmpc_s5_100k_eval.csv').write_text(header + '100000,5,1.0,9.0\n')
+  for run in ('20k', '100k'):
+    (tmp_path / f'tdmpc_s5_{run}_metrics.jsonl').write_text('{"env_step": 5000}\n')
+  returns, _ = walker_states_table.load(str(tmp_path), run_steps=20_000)
+  assert {k: v for k, v in returns['tdmpc'][5].items() if k != 'wall'} == {5_000: 10.0, 20_000: 900.0}
+  returns, _ = walker_states_table.load(str(tmp_path))
+  assert 20_000 not in returns['tdmpc'][5] and returns['tdmpc'][5][100_000] == 1.0
+
+
 def test_mean_from_averages_the_evaluations_from_a_step_on():
   evals = {80_000: 100.0, 85_000: 200.0, 90_000: 600.0, 75_000: 5000.0, 'wall': 9.0}
   assert walker_states_table.mean_from(evals, 80_000) == pytest.approx(300.0)
