@@ -40,6 +40,7 @@ DECAY_CLOCKS = ('env_step', 'update_step')
 INVERSE_REDUCTIONS = ('sum', 'mean')
 CONSISTENCY_REDUCTIONS = ('mean', 'sum')
 ENCODER_DTYPES = ('float32', 'bfloat16')
+ENCODER_STEMS = ('direct', 'space_to_depth')
 SEED_UPDATES = ('auto', 'map', 'encoder_map', 'vmap')
 ENCODER_ADAMS = ('per_loss', 'shared')
 
@@ -106,6 +107,7 @@ class Config:
   enc_dim: int = 256  # Hidden width of the state encoder.
   num_channels: int = 32  # Channels of every conv layer of the pixel encoder.
   encoder_dtype: str = 'float32'  # Conv arithmetic: 'float32' or 'bfloat16' (params stay float32).
+  encoder_stem: str = 'direct'  # First conv as a stride-2 conv, or 'space_to_depth' (same outputs; speed).
   action_feature_dim: int = 16  # Output of the action encoder g_psi (LayerNorm).
 
   # --- Planner (TD-MPC CEM) ---
@@ -232,6 +234,7 @@ class Config:
     _require(self.seed_update in SEED_UPDATES, 'seed_update', self.seed_update, ', '.join(SEED_UPDATES))
     _require(self.encoder_dtype in ENCODER_DTYPES, 'encoder_dtype', self.encoder_dtype,
              ', '.join(ENCODER_DTYPES))
+    _require(self.encoder_stem in ENCODER_STEMS, 'encoder_stem', self.encoder_stem, ', '.join(ENCODER_STEMS))
     _require(self.encoder_adam in ENCODER_ADAMS, 'encoder_adam', self.encoder_adam,
              ', '.join(ENCODER_ADAMS))
     _require(self.consistency_reduction in CONSISTENCY_REDUCTIONS, 'consistency_reduction',

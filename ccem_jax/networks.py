@@ -49,26 +49,72 @@ class MLP(nn.Module):
     return x
 
 
+def space_to_depth(x: chex.Array) -> chex.Array:
+  """(N, H, W, C) -> (N, ceil(H/2), ceil(W/2), 4C): each 2x2 block of pixels as channels, in (row, column,
+  channel) order; an odd H or W gets a zero row or column at the end."""
+  n, h, w, c = x.shape
+  x = jnp.pad(x, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)))
+  h, w = x.shape[1] // 2, x.shape[2] // 2
+  x = x.reshape(n, h, 2, w, 2, c).transpose(0, 1, 3, 2, 4, 5)
+  return x.reshape(n, h, w, 4 * c)
+
+
+def stride2_kernel_to_depth(kernel: chex.Array) -> chex.Array:
+  """A (k, k, C, F) kernel of a stride-2 conv -> the (ceil(k/2), ceil(k/2), 4C, F) kernel of the stride-1
+  conv over `space_to_depth` inputs that computes the same outputs (an odd k gets a zero last row/column)."""
+  k, _, c, f = kernel.shape
+  kernel = jnp.pad(kernel, ((0, k % 2), (0, k % 2), (0, 0), (0, 0)))
+  h = kernel.shape[0] // 2
+  kernel = kernel.reshape(h, 2, h, 2, c, f).transpose(0, 2, 1, 3, 4, 5)
+  return kernel.reshape(h, h, 4 * c, f)
+
+
+class SpaceToDepthConv(nn.Module):
+  """A k x k, stride-2, VALID conv with `nn.Conv`'s parameters ('kernel' (k, k, C, F), 'bias') and outputs,
+  computed as a stride-1 conv over the 2x2 space-to-depth of its input: 4C input channels in place of C,
+  for GPU convolution kernels that are narrow at C = 9 (BUILD_NOTES.md "GPU, session 40"). Equal to
+  `nn.Conv` up to float rounding (tests/test_networks.py)."""
+  features: int
+  kernel_size: int
+  dtype: Any = jnp.float32
+
+  @nn.compact
+  def __call__(self, x):
+    k = self.kernel_size
+    kernel = self.param('kernel', _conv_init, (k, k, x.shape[-1], self.features), jnp.float32)
+    bias = self.param('bias', nn.initializers.zeros, (self.features,), jnp.float32)
+    x, kernel, bias = x.astype(self.dtype), kernel.astype(self.dtype), bias.astype(self.dtype)
+    out_h, out_w = (x.shape[1] - k) // 2 + 1, (x.shape[2] - k) // 2 + 1
+    y = jax.lax.conv_general_dilated(space_to_depth(x), stride2_kernel_to_depth(kernel), (1, 1), 'VALID',
+                                     dimension_numbers=('NHWC', 'HWIO', 'NHWC'))
+    return y[:, :out_h, :out_w] + bias
+
+
 class PixelEncoder(nn.Module):
   """x/255 -> 4 convs (k7 s2, k5 s2, k3 s2, k3 s2; ReLU) -> flatten -> linear latent_dim.
 
   Inputs in [0, 1] as TD-MPC's and the authors' `NormalizeImg` (REFERENCE.md's x/255 - 0.5 is TD-MPC2's).
 
   `dtype` is the arithmetic of the convs (float32, or bfloat16 as an opt-in for speed); parameters and
-  the linear head stay float32, so z is float32 either way.
+  the linear head stay float32, so z is float32 either way. `stem` is how the first conv is computed:
+  'direct' (`nn.Conv`) or 'space_to_depth' (`SpaceToDepthConv`); the parameters are the same either way.
   """
   num_channels: int
   latent_dim: int
   dtype: Any = jnp.float32
+  stem: str = 'direct'
 
   @nn.compact
   def __call__(self, obs):
     batch_shape = obs.shape[:-3]
     x = obs.reshape((-1,) + obs.shape[-3:]).astype(jnp.float32) / 255.0
-    for kernel in (7, 5, 3, 3):
+    for i, kernel in enumerate((7, 5, 3, 3)):
+      if i == 0 and self.stem == 'space_to_depth':
+        x = nn.relu(SpaceToDepthConv(self.num_channels, kernel, self.dtype, name='Conv_0')(x))
+        continue
       x = nn.Conv(self.num_channels, (kernel, kernel), strides=(2, 2), padding='VALID',
                   kernel_init=_conv_init, bias_init=nn.initializers.zeros, dtype=self.dtype,
-                  param_dtype=jnp.float32)(x)
+                  param_dtype=jnp.float32, name=f'Conv_{i}')(x)
       x = nn.relu(x)
     x = x.reshape((x.shape[0], -1)).astype(jnp.float32)
     x = nn.Dense(self.latent_dim, kernel_init=_dense_init, bias_init=nn.initializers.zeros)(x)
@@ -117,7 +163,7 @@ def make_networks(config: Config, obs_shape: Sequence[int], action_dim: int) -> 
   obs_shape = tuple(obs_shape)
   latent, mlp = config.latent_dim, config.mlp_dim
   if len(obs_shape) == 3:
-    encoder = PixelEncoder(config.num_channels, latent, jnp.dtype(config.encoder_dtype))
+    encoder = PixelEncoder(config.num_channels, latent, jnp.dtype(config.encoder_dtype), config.encoder_stem)
   elif len(obs_shape) == 1:
     encoder = MLP((config.enc_dim, latent))
   else:

@@ -1,16 +1,20 @@
 #!/bin/bash
 # The GPU measurements for one device command, in this order (a short DEADLINE drops the last): first the one
-# not yet measured, a per-op device-time profile of the update (#5: what bounds it at 27x its FLOP floor;
-# command buffers off, so that every kernel names its HLO op), then re-measurements of what H200s gave in
-# sessions 31-33 (BUILD_NOTES.md "GPU, session 31" to "GPU, session 33"): the update with per-loss vs shared
-# encoder Adam and with bfloat16 convs (all three on one card in session 33), the dm_control backend end to end with
-# 5 and 1 seeds (#4), every lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's nested
-# jits are inlined (probes/nested_jit_inlined.py) and the replay's flat vs two-level sampler (probes/per_cdf_precision.py).
+# not yet measured, the update with the first conv computed over a space-to-depth input
+# (--set=encoder_stem=space_to_depth, with its per-op profile, command buffers off so that every kernel names
+# its HLO op: session 40's profile put 53 % of the update's kernel time in the first conv layer), then the
+# default update on the same card, the space-to-depth stem with bfloat16 convs, then re-measurements: the
+# update with shared encoder Adam and with bfloat16 convs (H100, session 40), the dm_control backend end to end
+# with 5 and 1 seeds (#4), every lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's
+# nested jits are inlined (probes/nested_jit_inlined.py) and the replay's flat vs two-level sampler
+# (probes/per_cdf_precision.py). The default update's profile (session 40) is not repeated:
+# `XLA_FLAGS=--xla_gpu_enable_command_buffer= python3 experiments/benchmark.py --parts=update --update_seeds=1
+# --repeats=3 --profile` gives it.
 # Run after the tool's wheel prefix:
 #   DEADLINE=540 bash experiments/device_bench.sh
 # DEADLINE (s) bounds the whole script; a step starts only with 30 s left and is cut at its own cap or the
 # deadline. Out: $OUT/bench.txt (log, printed tables and the profile) and one JSON of rows per benchmark step
-# (7 files).
+# (8 files).
 DEADLINE=${DEADLINE:-540}; START=$(date +%s)
 LOG=$OUT/bench.txt
 left() { echo $(( DEADLINE - ($(date +%s) - START) )); }
@@ -24,10 +28,12 @@ step() {  # step NAME CAP_S COMMAND...
 nvidia-smi -L > $LOG 2>&1
 B="python3 experiments/benchmark.py"
 P="python3 experiments/probes/scan_unroll.py"
-step update_profile 150 env XLA_FLAGS=--xla_gpu_enable_command_buffer= $B --parts=update --update_seeds=1 \
-  --repeats=3 --profile --json_out=$OUT/update_profile.json
+step update_s2d 150 env XLA_FLAGS=--xla_gpu_enable_command_buffer= $B --parts=update --update_seeds=1 \
+  --repeats=5 --profile --set=encoder_stem=space_to_depth --json_out=$OUT/update_s2d.json
 step update_per_loss 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_adam=per_loss \
   --json_out=$OUT/update_per_loss.json
+step update_s2d_bf16 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_stem=space_to_depth \
+  --set=encoder_dtype=bfloat16 --json_out=$OUT/update_s2d_bf16.json
 step update_shared 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_adam=shared \
   --json_out=$OUT/update_shared.json
 step update_bf16 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_dtype=bfloat16 \

@@ -3,6 +3,7 @@ no retracing, seeds as a vmap, EMA targets, variant switches; and the random-shi
 import functools
 import math
 
+import chex
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -12,7 +13,7 @@ import pytest
 from ccem_jax.agent import make_agent, with_encoder_copies
 from ccem_jax.augment import augment, random_shift
 from ccem_jax.config import Config
-from ccem_jax.networks import make_networks
+from ccem_jax.networks import SpaceToDepthConv, make_networks, space_to_depth, stride2_kernel_to_depth
 from ccem_jax.replay import Batch
 
 H, B, OBS_DIM, ACTION_DIM = 3, 8, 5, 2
@@ -414,6 +415,47 @@ def test_bfloat16_encoder_keeps_float32_params_and_matches_float32_latents():
   _, metrics = agent.update(agent.init(jax.random.PRNGKey(0)),
                             _batch(jax.random.PRNGKey(1), obs_shape, 2, 4), jax.random.PRNGKey(2))
   assert all(np.all(np.isfinite(v)) for v in metrics.values())
+
+
+@pytest.mark.parametrize('size,kernel', [((8, 8), 3), ((9, 7), 3), ((12, 11), 7), ((7, 7), 7)])
+def test_space_to_depth_conv_equals_the_stride2_conv(size, kernel):
+  # Tiny case by hand: a 4x4 single-channel image, 3x3 kernel, stride 2 -> one output, the dot product of
+  # the top-left 3x3 block with the kernel.
+  x = jnp.arange(16.0).reshape(1, 4, 4, 1)
+  k = jnp.arange(9.0).reshape(3, 3, 1, 1)
+  y = jax.lax.conv_general_dilated(space_to_depth(x), stride2_kernel_to_depth(k), (1, 1), 'VALID',
+                                   dimension_numbers=('NHWC', 'HWIO', 'NHWC'))
+  assert y.shape == (1, 1, 1, 1)
+  assert float(y[0, 0, 0, 0]) == float(jnp.sum(x[0, :3, :3, 0] * k[:, :, 0, 0]))  # 0*0+1*1+2*2+4*3+...
+  # Odd and even sizes and kernels: the same outputs as the stride-2 conv.
+  x = jax.random.normal(jax.random.PRNGKey(0), (2,) + size + (3,))
+  k = jax.random.normal(jax.random.PRNGKey(1), (kernel, kernel, 3, 5))
+  dims = ('NHWC', 'HWIO', 'NHWC')
+  direct = jax.lax.conv_general_dilated(x, k, (2, 2), 'VALID', dimension_numbers=dims)
+  module = SpaceToDepthConv(5, kernel)
+  params = {'params': {'kernel': k, 'bias': jnp.zeros(5)}}
+  via_depth = jax.jit(module.apply)(params, x)
+  assert via_depth.shape == direct.shape
+  np.testing.assert_allclose(via_depth, direct, atol=1e-5)
+
+
+def test_space_to_depth_stem_has_the_same_params_latents_and_gradients():
+  obs_shape = (84, 84, 9)
+  obs = jax.random.randint(jax.random.PRNGKey(3), (3, 2) + obs_shape, 0, 256).astype(jnp.uint8)
+  params, latents, grads = {}, {}, {}
+  for stem in ('direct', 'space_to_depth'):
+    config = _config(obs='pixels', horizon=2, batch_size=4, encoder_stem=stem)
+    nets = make_networks(config, obs_shape, 2)
+    params[stem] = nets.init(jax.random.PRNGKey(0))['encoder']
+    encode = jax.jit(jax.vmap(nets.encode, in_axes=(None, 0)))  # mapped over a leading axis, as per seed
+    latents[stem] = encode(params[stem], obs)
+    grads[stem] = jax.jit(jax.grad(lambda p: jnp.sum(jnp.sin(encode(p, obs)))))(params[stem])
+  chex.assert_trees_all_equal(params['direct'], params['space_to_depth'])  # checkpoints are interchangeable
+  chex.assert_shape(latents['space_to_depth'], (3, 2, config.latent_dim))
+  scale = float(jnp.max(jnp.abs(latents['direct'])))
+  np.testing.assert_allclose(latents['space_to_depth'], latents['direct'], atol=1e-5 * scale)
+  for a, b in zip(jax.tree.leaves(grads['direct']), jax.tree.leaves(grads['space_to_depth'])):
+    np.testing.assert_allclose(b, a, atol=1e-4 * float(jnp.max(jnp.abs(a))))
 
 
 def test_encoding_without_gradient_past_z0_changes_no_gradient():
