@@ -49,9 +49,25 @@ def test_load_reads_only_the_runs_of_the_given_length(tmp_path):
   assert 20_000 not in returns['tdmpc'][5] and returns['tdmpc'][5][100_000] == 1.0
 
 
+def test_load_joins_folders_and_rejects_a_seed_stored_twice(tmp_path):
+  header = 'env_step,seed,return,wall_time\n'
+  for folder, seed in (('a', 0), ('b', 5), ('c', 5)):
+    (tmp_path / folder).mkdir()
+    (tmp_path / folder / f'ccem_s{seed}_100k_eval.csv').write_text(header + f'100000,{seed},{seed}.0,1.0\n')
+    (tmp_path / folder / f'ccem_s{seed}_100k_metrics.jsonl').write_text('{"env_step": 100000}\n')
+  returns, metrics = walker_states_table.load([str(tmp_path / 'a'), str(tmp_path / 'b')])
+  assert sorted(returns['ccem']) == [0, 5] and returns['ccem'][5][100_000] == 5.0
+  assert sorted(metrics) == [('ccem', 0), ('ccem', 5)]
+  with pytest.raises(ValueError, match='ccem seed 5 is stored twice'):
+    walker_states_table.load([str(tmp_path / d) for d in 'abc'])
+
+
 def test_mean_from_averages_the_evaluations_from_a_step_on():
   evals = {80_000: 100.0, 85_000: 200.0, 90_000: 600.0, 75_000: 5000.0, 'wall': 9.0}
   assert walker_states_table.mean_from(evals, 80_000) == pytest.approx(300.0)
   assert walker_states_table.mean_from(evals, 90_000) == pytest.approx(600.0)
   with pytest.raises(ValueError, match='mean_from=95000'):
     walker_states_table.mean_from(evals, 95_000)
+  assert walker_states_table.mean_from(evals, 80_000, 85_000) == pytest.approx(150.0)
+  with pytest.raises(ValueError, match='mean_from=81000 with mean_to=84000'):
+    walker_states_table.mean_from(evals, 81_000, 84_000)

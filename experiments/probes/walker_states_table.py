@@ -13,7 +13,9 @@ of such file pairs, e.g. results/bench/cheetah_states_2026-12-20 (cheetah-run, s
 `--steps=50000,100000`. `--mean_from=80000` adds the same table for each seed's mean over its evaluations from
 that step on (reacher-easy's measure, written down before the runs of
 results/bench/reacher_states_confirm_2026-12-20). `--run_steps=20000` reads 20k-env-step runs
-(`<variant>_s<seed>_20k_*`, results/bench/ball_in_cup_states_early_2026-12-22). Nothing here is used by the library.
+(`<variant>_s<seed>_20k_*`, results/bench/ball_in_cup_states_early_2026-12-22). `--mean_to=20000` ends the
+mean's span there; `--dir` takes several folders (a task's seeds stored over two sessions). Nothing here is
+used by the library.
 """
 import csv
 import glob
@@ -37,7 +39,8 @@ VARIANTS = {  # file prefix -> the flags of experiments/train.py beside --preset
     'ccem_c033': '--set=intrinsic_weight=0.0333 (C / (H + 1))',
 }
 
-_DIR = flags.DEFINE_string('dir', RESULTS, 'Folder of the stored runs.')
+_DIR = flags.DEFINE_list('dir', [RESULTS], 'Folder(s) of the stored runs (comma-separated; a seed of a variant '
+                         'in two folders is an error).')
 _STEPS = flags.DEFINE_list('steps', ['40000', '100000'], 'Env steps to tabulate.')
 _REFERENCE = flags.DEFINE_enum('reference', 'tdmpc', list(VARIANTS), 'Variant the others are tested against.')
 _ROWS = flags.DEFINE_bool('rows', False, 'Also print every run\'s row of the per-run tables.')
@@ -46,6 +49,8 @@ _RUN_STEPS = flags.DEFINE_integer('run_steps', 100_000, 'Length of the stored ru
                                   'results/bench/ball_in_cup_states_early_2026-12-22).')
 _MEAN_FROM = flags.DEFINE_integer('mean_from', None, 'Also tabulate each seed\'s mean return over its '
                                   'evaluations at this env step and later.')
+_MEAN_TO = flags.DEFINE_integer('mean_to', None, 'With --mean_from: only the evaluations up to this env step '
+                                '(included).')
 
 
 def welch(x, y):
@@ -60,13 +65,18 @@ def welch(x, y):
   return float(t), p, float(df)
 
 
-def load(folder, run_steps=100_000):
-  """{variant: {seed: {env_step: return}}} and {(variant, seed): metrics rows} of the runs of `run_steps`."""
+def load(folders, run_steps=100_000):
+  """{variant: {seed: {env_step: return}}} and {(variant, seed): metrics rows} of the runs of `run_steps` in
+  `folders` (one folder or a list)."""
   returns, metrics = {}, {}
   tag = f'{run_steps // 1000}k'
-  for path in sorted(glob.glob(os.path.join(folder, f'*_s*_{tag}_eval.csv'))):
+  folders = [folders] if isinstance(folders, str) else folders
+  paths = sorted(p for folder in folders for p in glob.glob(os.path.join(folder, f'*_s*_{tag}_eval.csv')))
+  for path in paths:
     match = re.fullmatch(rf'(.+)_s(\d+)_{tag}_eval\.csv', os.path.basename(path))
     variant, seed = match.group(1), int(match.group(2))
+    if seed in returns.get(variant, {}):
+      raise ValueError(f'invalid dir: {variant} seed {seed} is stored twice (second: {path})')
     with open(path) as f:
       rows = list(csv.DictReader(f))
     returns.setdefault(variant, {})[seed] = {int(r['env_step']): float(r['return']) for r in rows}
@@ -76,11 +86,13 @@ def load(folder, run_steps=100_000):
   return returns, metrics
 
 
-def mean_from(evals, start):
-  """Mean return of the evaluations at env step `start` and later (`evals`: {env_step: return, 'wall': s})."""
-  steps = [s for s in evals if s != 'wall' and s >= start]
+def mean_from(evals, start, stop=None):
+  """Mean return of the evaluations at env step `start` and later, up to `stop` (included) if given
+  (`evals`: {env_step: return, 'wall': s})."""
+  steps = [s for s in evals if s != 'wall' and s >= start and (stop is None or s <= stop)]
   if not steps:
-    raise ValueError(f'invalid mean_from={start}: no evaluation at or after it (last {max(evals.keys() - {"wall"})})')
+    raise ValueError(f'invalid mean_from={start}' + ('' if stop is None else f' with mean_to={stop}')
+                     + f': no evaluation in it (last {max(evals.keys() - {"wall"})})')
   return float(np.mean([evals[s] for s in steps]))
 
 
@@ -97,7 +109,12 @@ def run_row(variant, seed, evals, metrics):
 
 def main(argv):
   del argv
-  returns, metrics = load(_DIR.value, _RUN_STEPS.value)
+  if _MEAN_TO.value is not None and _MEAN_FROM.value is None:
+    raise app.UsageError(f'invalid mean_to={_MEAN_TO.value} without --mean_from')
+  try:
+    returns, metrics = load(_DIR.value, _RUN_STEPS.value)
+  except ValueError as e:
+    raise app.UsageError(str(e)) from None
   missing = [v for v in VARIANTS if v not in returns]
   if _REFERENCE.value in missing:
     raise app.UsageError(f'no {_RUN_STEPS.value // 1000}k runs of the reference {_REFERENCE.value!r} in {_DIR.value}')
@@ -106,11 +123,12 @@ def main(argv):
     try:  # every run has an evaluation at or after the step, before anything is printed
       for seeds in returns.values():
         for evals in seeds.values():
-          mean_from(evals, _MEAN_FROM.value)
+          mean_from(evals, _MEAN_FROM.value, _MEAN_TO.value)
     except ValueError as e:
       raise app.UsageError(str(e)) from None
-    tables.append((f'mean of the evaluations from {_MEAN_FROM.value // 1000}k env steps on',
-                   lambda e: mean_from(e, _MEAN_FROM.value)))
+    span = 'on' if _MEAN_TO.value is None else f'to {_MEAN_TO.value // 1000}k'
+    tables.append((f'mean of the evaluations from {_MEAN_FROM.value // 1000}k env steps {span}',
+                   lambda e: mean_from(e, _MEAN_FROM.value, _MEAN_TO.value)))
   for title, measure in tables:
     print(f'\n{title} (reference {_REFERENCE.value})')
     ref = [measure(e) for e in returns[_REFERENCE.value].values()]
