@@ -5,7 +5,8 @@ r"""Probe: the TD-MPC pixel encoder's forward and forward+backward under four fo
 float32 or bfloat16 convs, and the first conv (7x7 stride 2 on 84x84x9) either direct or as space-to-depth
 (the image folded into 42x42x36, the kernel zero-padded to 8x8 and folded into 4x4x36: the same outputs, a
 stride-1 conv with 4x the input channels). Random weights; median of 10 calls. Numbers in BUILD_NOTES.md
-("GPU, session 3"); nothing here is used by the library.
+("GPU, session 3"); nothing here is used by the library, whose `encoder_stem=space_to_depth` computes
+the first conv the same way.
 """
 import os
 import sys
@@ -19,19 +20,17 @@ from jax import lax
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 from profile_ops import median_seconds  # pylint: disable=wrong-import-position
 
+from ccem_jax.networks import space_to_depth, stride2_kernel_to_depth  # pylint: disable=wrong-import-position
+
 _IMAGES = flags.DEFINE_integer('images', 1536, 'Images per call ((H+1) x B of one update: 6 x 256).')
 _DN = ('NHWC', 'HWIO', 'NHWC')
 
 
 def space_to_depth_conv(x, w):
-  """VALID stride-2 conv of x (N, H, W, C), H and W even, as a stride-1 conv on the 2x2-folded image."""
-  n, h, wd, c = x.shape
-  xs = x.reshape(n, h // 2, 2, wd // 2, 2, c).transpose(0, 1, 3, 2, 4, 5).reshape(n, h // 2, wd // 2, 4 * c)
-  k = w.shape[0] + w.shape[0] % 2
-  w = jnp.pad(w, ((0, k - w.shape[0]), (0, k - w.shape[1]), (0, 0), (0, 0)))
-  o = w.shape[-1]
-  w = w.reshape(k // 2, 2, k // 2, 2, c, o).transpose(0, 2, 1, 3, 4, 5).reshape(k // 2, k // 2, 4 * c, o)
-  return lax.conv_general_dilated(xs, w, (1, 1), 'VALID', dimension_numbers=_DN)
+  """VALID stride-2 conv of x (N, H, W, C) as a stride-1 conv on the 2x2-folded image (the library's
+  `encoder_stem=space_to_depth`, ccem_jax/networks.py)."""
+  return lax.conv_general_dilated(space_to_depth(x), stride2_kernel_to_depth(w), (1, 1), 'VALID',
+                                  dimension_numbers=_DN)
 
 
 def encoder(params, obs, dtype, s2d):
