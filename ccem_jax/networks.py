@@ -52,6 +52,7 @@ class MLP(nn.Module):
 def space_to_depth(x: chex.Array) -> chex.Array:
   """(N, H, W, C) -> (N, ceil(H/2), ceil(W/2), 4C): each 2x2 block of pixels as channels, in (row, column,
   channel) order; an odd H or W gets a zero row or column at the end."""
+  chex.assert_rank(x, 4)
   n, h, w, c = x.shape
   x = jnp.pad(x, ((0, 0), (0, h % 2), (0, w % 2), (0, 0)))
   h, w = x.shape[1] // 2, x.shape[2] // 2
@@ -62,6 +63,8 @@ def space_to_depth(x: chex.Array) -> chex.Array:
 def stride2_kernel_to_depth(kernel: chex.Array) -> chex.Array:
   """A (k, k, C, F) kernel of a stride-2 conv -> the (ceil(k/2), ceil(k/2), 4C, F) kernel of the stride-1
   conv over `space_to_depth` inputs that computes the same outputs (an odd k gets a zero last row/column)."""
+  chex.assert_rank(kernel, 4)
+  chex.assert_equal(kernel.shape[0], kernel.shape[1])
   k, _, c, f = kernel.shape
   kernel = jnp.pad(kernel, ((0, k % 2), (0, k % 2), (0, 0), (0, 0)))
   h = kernel.shape[0] // 2
