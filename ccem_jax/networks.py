@@ -76,7 +76,7 @@ class SpaceToDepthConv(nn.Module):
   """A k x k, stride-2, VALID conv with `nn.Conv`'s parameters ('kernel' (k, k, C, F), 'bias') and outputs,
   computed as a stride-1 conv over the 2x2 space-to-depth of its input: 4C input channels in place of C,
   for GPU convolution kernels that are narrow at C = 9 (BUILD_NOTES.md "GPU, session 40"). Equal to
-  `nn.Conv` up to float rounding (tests/test_networks.py)."""
+  `nn.Conv` up to float rounding (tests/test_agent.py)."""
   features: int
   kernel_size: int
   dtype: Any = jnp.float32
