@@ -1,15 +1,13 @@
 #!/bin/bash
-# The GPU measurements for one device command, in this order (a short DEADLINE drops the last): first the one
-# not yet measured, the update with the first conv computed over a space-to-depth input
-# (--set=encoder_stem=space_to_depth, with its per-op profile, command buffers off so that every kernel names
-# its HLO op: session 40's profile put 53 % of the update's kernel time in the first conv layer), then the
-# default update on the same card, the space-to-depth stem with bfloat16 convs, then re-measurements: the
-# update with shared encoder Adam and with bfloat16 convs (H100, session 40), the dm_control backend end to end
-# with 5 and 1 seeds (#4), every lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's
-# nested jits are inlined (probes/nested_jit_inlined.py) and the replay's flat vs two-level sampler
-# (probes/per_cdf_precision.py). The default update's profile (session 40) is not repeated:
-# `XLA_FLAGS=--xla_gpu_enable_command_buffer= python3 experiments/benchmark.py --parts=update --update_seeds=1
-# --repeats=3 --profile` gives it.
+# The GPU measurements for one device command, in this order (a short DEADLINE drops the last): first the
+# default update and the update with the space-to-depth stem (--set=encoder_stem=space_to_depth), both with
+# their per-op profile and timeline (profile_ops.py) and command buffers off so that every kernel names its HLO
+# op, on one card: session 41 measured the stem 1.18-1.20x slower in the update though faster on the encoder
+# alone, and session 40's profile put 29 % of the update outside kernels; then the dm_control backend end to
+# end with 5 and 1 seeds (#4; cut by the deadline in sessions 40 and 41), bfloat16 convs with and without the
+# stem, every lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's nested jits are
+# inlined (probes/nested_jit_inlined.py) and the replay's flat vs two-level sampler
+# (probes/per_cdf_precision.py).
 # Run after the tool's wheel prefix:
 #   DEADLINE=540 bash experiments/device_bench.sh
 # DEADLINE (s) bounds the whole script; a step starts only with 30 s left and is cut at its own cap or the
@@ -28,20 +26,19 @@ step() {  # step NAME CAP_S COMMAND...
 nvidia-smi -L > $LOG 2>&1
 B="python3 experiments/benchmark.py"
 P="python3 experiments/probes/scan_unroll.py"
-step update_s2d 150 env XLA_FLAGS=--xla_gpu_enable_command_buffer= $B --parts=update --update_seeds=1 \
-  --repeats=5 --profile --set=encoder_stem=space_to_depth --json_out=$OUT/update_s2d.json
-step update_per_loss 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_adam=per_loss \
-  --json_out=$OUT/update_per_loss.json
-step update_s2d_bf16 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_stem=space_to_depth \
-  --set=encoder_dtype=bfloat16 --json_out=$OUT/update_s2d_bf16.json
-step update_shared 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_adam=shared \
-  --json_out=$OUT/update_shared.json
-step update_bf16 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_dtype=bfloat16 \
-  --json_out=$OUT/update_bf16.json
+NOCB="env XLA_FLAGS=--xla_gpu_enable_command_buffer="
+step update_profile 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --profile \
+  --json_out=$OUT/update_profile.json
+step update_s2d 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --profile \
+  --set=encoder_stem=space_to_depth --json_out=$OUT/update_s2d.json
 step train_dmc_5 400 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
   --train_seeds=5 --json_out=$OUT/train_dmc_5.json
 step train_dmc_1 200 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
   --train_seeds=1 --json_out=$OUT/train_dmc_1.json
+step update_bf16 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_dtype=bfloat16 \
+  --json_out=$OUT/update_bf16.json
+step update_s2d_bf16 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_stem=space_to_depth \
+  --set=encoder_dtype=bfloat16 --json_out=$OUT/update_s2d_bf16.json
 step scan_rolled 90 $P --unroll=false
 step scan_unrolled 90 $P --unroll=true
 step nested_jit 60 python3 experiments/probes/nested_jit_inlined.py

@@ -70,11 +70,13 @@ def hlo_labels(hlo_text: str) -> dict:
   return labels
 
 
-def profile(compiled, *args, top: int = 15):
+def profile(compiled, *args, top: int = 15, kinds: int = 8):
   """Per-op device time of one call of `compiled` (a `jax.stages.Compiled`); returns printable lines.
 
   Lines: the call's wall time, its summed device-event time and event count (device time well below wall
-  time means the device waits on launches or the host), then the `top` ops by time with their share.
+  time means the device waits on launches or the host); the timeline (`timeline`: how much of the wall lies
+  outside the events' span and how much of the span is idle between events); the `kinds` op kinds
+  (`op_kind`) with most time, with their event counts; then the `top` ops by time with their share.
   """
   import jax
   from jax.profiler import ProfileData
@@ -90,8 +92,7 @@ def profile(compiled, *args, top: int = 15):
     return [f'  profile: no trace written under {logdir}']
   data = ProfileData.from_file(paths[0])
   on_device = any(plane.name.startswith('/device:') for plane in data.planes)
-  per_op = collections.defaultdict(float)
-  count = 0
+  events = []  # (op, start_ns, end_ns)
   for plane in data.planes:
     if on_device != plane.name.startswith('/device:'):
       continue
@@ -101,20 +102,68 @@ def profile(compiled, *args, top: int = 15):
       for event in line.events:
         stats = dict(event.stats)
         if 'hlo_op' in stats:
-          per_op[stats['hlo_op']] += event.duration_ns * 1e-9
+          op = stats['hlo_op']
         elif on_device:  # A kernel without its HLO op (e.g. replayed from a CUDA graph).
-          per_op[f'kernel {event.name[:60]}'] += event.duration_ns * 1e-9
+          op = f'kernel {event.name[:60]}'
         else:
           continue
-        count += 1
+        events.append((labels.get(op, op), event.start_ns, event.end_ns))
+  # Control-flow ops' events span the ops inside them (host traces): not counted.
+  events = [e for e in events if e[0].split(' ')[0] not in _CONTROL_FLOW]
   by_label = collections.defaultdict(float)
-  for op, seconds in per_op.items():
-    label = labels.get(op, op)
-    if label.split(' ')[0] not in _CONTROL_FLOW:  # Their events span the ops inside them (host traces).
-      by_label[label] += seconds
+  by_kind = collections.defaultdict(lambda: [0, 0.0])
+  for label, start, end in events:
+    by_label[label] += (end - start) * 1e-9
+    kind = by_kind[op_kind(label)]
+    kind[0] += 1
+    kind[1] += (end - start) * 1e-9
   busy = sum(by_label.values())
-  lines = [f'  profile: wall {1e3 * wall:.2f} ms, device events {1e3 * busy:.2f} ms in {count} events '
-           f'({"device" if on_device else "host"} trace)']
+  t = timeline([(start, end) for _, start, end in events], wall)
+  lines = [f'  profile: wall {1e3 * wall:.2f} ms, device events {1e3 * busy:.2f} ms in {len(events)} events '
+           f'({"device" if on_device else "host"} trace)',
+           f'  timeline: events span {1e3 * t["span_s"]:.2f} ms ({1e3 * t["outside_s"]:.2f} ms of the wall '
+           f'before the first or after the last); inside it nothing runs for {1e3 * t["idle_s"]:.2f} ms in '
+           f'{t["gaps"]} gaps (median {1e6 * t["median_gap_s"]:.1f} us, largest {1e6 * t["max_gap_s"]:.1f} us)',
+           '  by kind: ' + '; '.join(
+               f'{n} x {kind} {1e3 * seconds:.2f} ms' for kind, (n, seconds) in
+               sorted(by_kind.items(), key=lambda kv: -kv[1][1])[:kinds])]
   for label, seconds in sorted(by_label.items(), key=lambda kv: -kv[1])[:top]:
     lines.append(f'    {1e3 * seconds:9.3f} ms {100 * seconds / max(busy, 1e-12):5.1f}%  {label}')
   return lines
+
+
+def op_kind(label: str) -> str:
+  """The kind of an `hlo_labels` label: its opcode or custom-call target, with a fusion's kind."""
+  words = label.split(' ')
+  return ' '.join(words[:2]) if words[0] == 'fusion' and words[1:2] and words[1].startswith('k') \
+      else words[0]
+
+
+def timeline(intervals: list, wall_s: float) -> dict:
+  """Where a call's wall time goes, from its events' (start_ns, end_ns) intervals (any order, overlapping
+  across streams allowed).
+
+  Returns span_s (first start to last end), outside_s (wall_s - span_s: launch before the first event and
+  the sync after the last), busy_s (the union of the intervals), idle_s (span_s - busy_s: the device idle
+  between events, e.g. waiting for kernel launches), gaps (how many idle stretches), median_gap_s and
+  max_gap_s (0 without gaps).
+  """
+  if not intervals:
+    return dict(span_s=0.0, outside_s=wall_s, busy_s=0.0, idle_s=0.0, gaps=0, median_gap_s=0.0,
+                max_gap_s=0.0)
+  intervals = sorted(intervals)
+  gaps, busy = [], 0
+  cur_start, cur_end = intervals[0]
+  for start, end in intervals[1:]:
+    if start > cur_end:
+      busy += cur_end - cur_start
+      gaps.append(start - cur_end)
+      cur_start, cur_end = start, end
+    else:
+      cur_end = max(cur_end, end)
+  busy += cur_end - cur_start
+  span = max(end for _, end in intervals) - intervals[0][0]
+  return dict(span_s=span * 1e-9, outside_s=wall_s - span * 1e-9, busy_s=busy * 1e-9,
+              idle_s=(span - busy) * 1e-9, gaps=len(gaps),
+              median_gap_s=statistics.median(gaps) * 1e-9 if gaps else 0.0,
+              max_gap_s=max(gaps) * 1e-9 if gaps else 0.0)
