@@ -127,9 +127,15 @@ def _vmap2(fn: Callable) -> Callable:
 
 
 def make_optimizer(config: Config) -> optax.GradientTransformation:
-  """Adam per parameter group (see module docstring); disabled losses' groups are frozen."""
+  """Adam per parameter group (see module docstring); disabled losses' groups are frozen.
+
+  With `optimizer_layout='flat'` each group's clip and Adam run on the group's gradient raveled into one
+  vector (`optax.flatten`): the same elementwise steps (the global norm summed in another order), in a few
+  kernels per group instead of a few per parameter; its optimiser state is then one vector per moment.
+  """
   def group(lr):
-    return optax.chain(optax.clip_by_global_norm(config.grad_clip_norm), optax.adam(lr))
+    tx = optax.chain(optax.clip_by_global_norm(config.grad_clip_norm), optax.adam(lr))
+    return optax.flatten(tx) if config.optimizer_layout == 'flat' else tx
   transforms = {
       'model': group(config.lr),
       'policy': group(config.lr),

@@ -43,6 +43,7 @@ ENCODER_DTYPES = ('float32', 'bfloat16')
 ENCODER_STEMS = ('direct', 'space_to_depth')
 SEED_UPDATES = ('auto', 'map', 'encoder_map', 'vmap')
 ENCODER_ADAMS = ('per_loss', 'shared')
+OPTIMIZER_LAYOUTS = ('tree', 'flat')
 
 # Named ablations of the paper (§V.E) as (planner, contrastive) pairs. The TD-MPC baseline also moves its
 # target encoder every 2 updates with the target Q, as TD-MPC's code does (CCEM's code: every update).
@@ -148,6 +149,9 @@ class Config:
   # rate, as the authors' three optimisers; 'shared' one Adam at lr on the summed gradient, Eq. 9's and
   # Eq. 11's parts scaled by their lr ratios (cheaper: o_0 is encoded once instead of three times).
   encoder_adam: str = 'per_loss'
+  # Each Adam group's state and step: 'tree' one array per parameter, 'flat' the group's parameters as one
+  # vector (`optax.flatten`: the same arithmetic in a few large kernels instead of many small ones; speed).
+  optimizer_layout: str = 'tree'
   batch_size: int = 256  # Sampled slices per update.
   tau: float = 0.01  # zeta, EMA coefficient of the targets.
   target_q_every: int = 2  # Update steps between target-Q EMA updates.
@@ -237,6 +241,8 @@ class Config:
     _require(self.encoder_stem in ENCODER_STEMS, 'encoder_stem', self.encoder_stem, ', '.join(ENCODER_STEMS))
     _require(self.encoder_adam in ENCODER_ADAMS, 'encoder_adam', self.encoder_adam,
              ', '.join(ENCODER_ADAMS))
+    _require(self.optimizer_layout in OPTIMIZER_LAYOUTS, 'optimizer_layout', self.optimizer_layout,
+             ', '.join(OPTIMIZER_LAYOUTS))
     _require(self.consistency_reduction in CONSISTENCY_REDUCTIONS, 'consistency_reduction',
              self.consistency_reduction, ', '.join(CONSISTENCY_REDUCTIONS))
     if self.intrinsic is not None:

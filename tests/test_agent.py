@@ -310,6 +310,32 @@ def test_encoder_map_over_seeds_equals_separate_updates(variant, groups):
                  (state_i.params, state_i.target_params, state_i.opt_state, metrics_i))
 
 
+@pytest.mark.parametrize('variant', ['ccem', 'tdmpc'])
+def test_flat_optimizer_layout_takes_the_tree_layouts_steps(variant):
+  # optimizer_layout='flat' ravels each group (optax.flatten): the same clip and Adam arithmetic, so three
+  # jitted updates of two vmapped seeds end at the same params, targets and metrics; its state is one
+  # vector per moment and group. In 'tdmpc' two groups are frozen (set_to_zero) under either layout.
+  tree_agent = _agent(Config.from_variant(variant, **TINY))
+  flat_agent = _agent(Config.from_variant(variant, **TINY, optimizer_layout='flat'))
+  keys = jax.random.split(jax.random.PRNGKey(0), 2)
+  init = jax.jit(jax.vmap(tree_agent.init))
+  tree, flat = init(keys), jax.jit(jax.vmap(flat_agent.init))(keys)
+  jax.tree.map(np.testing.assert_array_equal, tree.params, flat.params)
+  assert len(jax.tree.leaves(flat.opt_state)) < len(jax.tree.leaves(tree.opt_state)) / 4
+  assert all(x.ndim <= 2 for x in jax.tree.leaves(flat.opt_state))  # (seeds,) counts, (seeds, n) moments
+  tree_update, flat_update = jax.jit(jax.vmap(tree_agent.update)), jax.jit(jax.vmap(flat_agent.update))
+  for i in range(3):
+    batches = jax.vmap(_batch)(jax.random.split(jax.random.PRNGKey(10 + i), 2))
+    update_keys = jax.random.split(jax.random.PRNGKey(20 + i), 2)
+    tree, tree_metrics = tree_update(tree, batches, update_keys)
+    flat, flat_metrics = flat_update(flat, batches, update_keys)
+  jax.tree.map(lambda a, b: np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6),
+               (tree.params, tree.target_params, tree_metrics),
+               (flat.params, flat.target_params, flat_metrics))
+  moved = jax.tree.map(lambda a, b: bool(jnp.any(a != b)), tree.params, init(keys).params)
+  assert any(jax.tree.leaves(moved))
+
+
 def test_ema_targets_follow_their_schedules():
   config = _config()
   agent = _agent(config)

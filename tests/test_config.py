@@ -23,6 +23,7 @@ from ccem_jax.config import TASKS, VARIANTS, Config
     (dict(encoder_dtype='float16'), 'encoder_dtype', 'float32, bfloat16'),
     (dict(encoder_adam='joint'), 'encoder_adam', 'per_loss, shared'),
     (dict(encoder_stem='im2col'), 'encoder_stem', 'direct, space_to_depth'),
+    (dict(optimizer_layout='vector'), 'optimizer_layout', 'tree, flat'),
     (dict(rho=1.5), 'rho', 'a number in [0, 1]'),
     (dict(episode_length=999), 'episode_length', 'a multiple of the action repeat 8'),
     (dict(seed_steps=0), 'seed_steps', '>= one episode (125 agent steps)'),
