@@ -35,6 +35,7 @@ VARIANTS = {  # file prefix -> the flags of experiments/train.py beside --preset
     'tdmpc': '--planner=tdmpc',
     'values': '--planner=values',
     'ccem_noinv': '--set=inverse_coef=0',
+    'noinv': '--set=inverse_coef=0 (20k runs, results/bench/walker_states_noinverse_2026-12-22)',
     'tdmpc_int': '--planner=tdmpc --intrinsic',
     'ccem_c033': '--set=intrinsic_weight=0.0333 (C / (H + 1))',
 }
@@ -132,9 +133,8 @@ def main(argv):
   for title, measure in tables:
     print(f'\n{title} (reference {_REFERENCE.value})')
     ref = [measure(e) for e in returns[_REFERENCE.value].values()]
-    for variant, flags_ in VARIANTS.items():
-      if variant in missing:
-        continue
+    for variant in [v for v in VARIANTS if v in returns] + sorted(set(returns) - set(VARIANTS)):
+      flags_ = VARIANTS.get(variant, '(flags not listed in VARIANTS)')
       seeds = dict(sorted(returns[variant].items()))  # by seed number, not by file name
       x = [measure(e) for e in seeds.values()]
       cells = ' / '.join(f'{s}: {v:.0f}' for s, v in zip(seeds, x))
