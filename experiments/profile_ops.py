@@ -162,7 +162,7 @@ def timeline(intervals: list, wall_s: float) -> dict:
     else:
       cur_end = max(cur_end, end)
   busy += cur_end - cur_start
-  span = max(end for _, end in intervals) - intervals[0][0]
+  span = cur_end - intervals[0][0]  # cur_end: the latest end of all
   return dict(span_s=span * 1e-9, outside_s=wall_s - span * 1e-9, busy_s=busy * 1e-9,
               idle_s=(span - busy) * 1e-9, gaps=len(gaps),
               median_gap_s=statistics.median(gaps) * 1e-9 if gaps else 0.0,
