@@ -1,12 +1,12 @@
 #!/bin/bash
 # The GPU measurements for one device command, in this order (a short DEADLINE drops the last): first the
-# default update, the update with the space-to-depth stem (--set=encoder_stem=space_to_depth; session 41
-# measured it 1.18-1.20x slower in the update though faster on the encoder alone) and the update with the
-# optimiser's groups raveled (--set=optimizer_layout=flat: fewer, larger kernels; session 40's profile put
-# 29 % of the update outside kernels), all three with their per-op profile and timeline (profile_ops.py) and
-# command buffers off so that every kernel names its HLO op, on one card; then the dm_control backend end to
-# end with 5 and 1 seeds (#4; cut by the deadline in sessions 40 and 41), bfloat16 convs with and without the
-# stem, every lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's nested jits are
+# default update and the update with the optimiser's groups raveled (--set=optimizer_layout=flat: fewer,
+# larger kernels; session 40's profile put 29 % of the update outside kernels), both with their per-op
+# profile and timeline (profile_ops.py) and command buffers off so that every kernel names its HLO op, on one
+# card; then the dm_control backend end to end with 5 seeds (#4; cut by the deadline in sessions 40 and 41),
+# the update with the space-to-depth stem (--set=encoder_stem=space_to_depth; session 41 measured it
+# 1.18-1.20x slower in the update though faster on the encoder alone; profiled the same way), dm_control with
+# 1 seed, bfloat16 convs with and without the stem, every lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's nested jits are
 # inlined (probes/nested_jit_inlined.py) and the replay's flat vs two-level sampler
 # (probes/per_cdf_precision.py).
 # Run after the tool's wheel prefix:
@@ -30,12 +30,12 @@ P="python3 experiments/probes/scan_unroll.py"
 NOCB="env XLA_FLAGS=--xla_gpu_enable_command_buffer="
 step update_profile 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --profile \
   --json_out=$OUT/update_profile.json
-step update_s2d 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --profile \
-  --set=encoder_stem=space_to_depth --json_out=$OUT/update_s2d.json
 step update_flat 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --profile \
   --set=optimizer_layout=flat --json_out=$OUT/update_flat.json
 step train_dmc_5 400 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
   --train_seeds=5 --json_out=$OUT/train_dmc_5.json
+step update_s2d 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --profile \
+  --set=encoder_stem=space_to_depth --json_out=$OUT/update_s2d.json
 step train_dmc_1 200 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
   --train_seeds=1 --json_out=$OUT/train_dmc_1.json
 step update_bf16 100 $B --parts=update --update_seeds=1 --repeats=10 --set=encoder_dtype=bfloat16 \
