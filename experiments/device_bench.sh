@@ -3,7 +3,7 @@
 # default update and the update with the optimiser's groups raveled (--set=optimizer_layout=flat: fewer,
 # larger kernels; session 40's profile put 29 % of the update outside kernels), both with their per-op profile
 # and timeline (profile_ops.py) and command buffers off so that every kernel names its HLO op, on one card;
-# then 5 seeds in one process end to end (reacher-easy, MJX with physics=host as the queue runs, then 1 seed:
+# the first conv layer alone under four equal formulations (probes/first_conv.py); then 5 seeds in one process end to end (reacher-easy, MJX with physics=host as the queue runs, then 1 seed:
 # #5's "5 seeds in one process", never measured with the queue's physics), the dm_control backend end to end
 # with 5 seeds (#4; cut by the deadline in sessions 40 and 41), the update with the space-to-depth stem
 # (--set=encoder_stem=space_to_depth; session 41 measured it 1.18-1.20x slower in the update though faster on
@@ -33,6 +33,7 @@ step update_profile 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --p
   --json_out=$OUT/update_profile.json
 step update_flat 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --profile \
   --set=optimizer_layout=flat --json_out=$OUT/update_flat.json
+step first_conv 60 python3 experiments/probes/first_conv.py
 step train_host_5 400 $B --parts=train --train_backends=mjx --tasks=reacher-easy --train_env_steps=10000 \
   --set=seed_steps=250 --set=physics=host --train_seeds=5,1 --json_out=$OUT/train_host_5.json
 step train_dmc_5 400 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
