@@ -3,9 +3,10 @@
 # default update and the update with the optimiser's groups raveled (--set=optimizer_layout=flat: fewer,
 # larger kernels; session 40's profile put 29 % of the update outside kernels), both with their per-op profile
 # and timeline (profile_ops.py) and command buffers off so that every kernel names its HLO op, on one card;
-# the first conv layer alone under four equal formulations (probes/first_conv.py); then 5 seeds in one process end to end (reacher-easy, MJX with physics=host as the queue runs, then 1 seed:
-# #5's "5 seeds in one process", never measured with the queue's physics), the dm_control backend end to end
-# with 5 seeds (#4; cut by the deadline in sessions 40 and 41), the update with the space-to-depth stem
+# the first conv layer alone under four equal formulations (probes/first_conv.py); then 5 seeds in one process
+# end to end (reacher-easy, MJX with physics=host as the queue runs, then 1 seed: #5's "5 seeds in one
+# process", never measured with the queue's physics), the dm_control backend end to end with 5 seeds (#4; cut
+# by the deadline in sessions 40 and 41), the update with the space-to-depth stem
 # (--set=encoder_stem=space_to_depth; session 41 measured it 1.18-1.20x slower in the update though faster on
 # the encoder alone; profiled the same way), dm_control with 1 seed, bfloat16 convs with and without the stem,
 # every lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's nested jits are inlined
