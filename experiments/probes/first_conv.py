@@ -1,5 +1,5 @@
-r"""Probe: the encoder's first conv layer alone (7x7, stride 2, 84x84x9 -> 39x39x32), forward and weight gradient,
-under formulations that give the same outputs, on one device.
+r"""Probe: the encoder's first conv layer alone (7x7, stride 2, 84x84x9 -> 39x39x32), forward and weight
+gradient, under formulations that give the same outputs, on one device.
 
   python experiments/probes/first_conv.py [--images=1536] [--repeats=10]
 
