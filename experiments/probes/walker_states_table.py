@@ -32,7 +32,7 @@ RESULTS = os.path.join(os.path.dirname(os.path.dirname(os.path.dirname(os.path.a
                        'results', 'bench', 'walker_states_2026-12-18')
 VARIANTS = {  # file prefix -> the flags of experiments/train.py beside --preset=cpu_state
     'ccem': '--planner=ccem (the paper)',
-    'tdmpc': '--planner=tdmpc',
+    'tdmpc': '--planner=tdmpc (contrastive loss on: the paper\'s Non-CCEM)',
     'values': '--planner=values',
     'ccem_noinv': '--set=inverse_coef=0',
     'noinv': '--set=inverse_coef=0 (20k runs, results/bench/walker_states_noinverse_2026-12-22)',
