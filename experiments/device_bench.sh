@@ -1,16 +1,18 @@
 #!/bin/bash
 # The GPU measurements for one device command, in this order (a short DEADLINE drops the last): first the
-# default update and the update with the optimiser's groups raveled (--set=optimizer_layout=flat: fewer,
-# larger kernels; session 40's profile put 29 % of the update outside kernels), both with their per-op profile
-# and timeline (profile_ops.py) and command buffers off so that every kernel names its HLO op, on one card;
-# the first conv layer alone under four equal formulations (probes/first_conv.py); then 5 seeds in one process
-# end to end (reacher-easy, MJX with physics=host as the queue runs, then 1 seed: #5's "5 seeds in one
-# process", never measured with the queue's physics), the dm_control backend end to end with 5 seeds (#4; cut
-# by the deadline in sessions 40 and 41), the update with the space-to-depth stem
-# (--set=encoder_stem=space_to_depth; session 41 measured it 1.18-1.20x slower in the update though faster on
-# the encoder alone; profiled the same way), dm_control with 1 seed, bfloat16 convs with and without the stem,
-# every lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's nested jits are inlined
-# (probes/nested_jit_inlined.py) and the replay's flat vs two-level sampler (probes/per_cdf_precision.py).
+# default update and the update with the optimiser's groups raveled (--set=optimizer_layout=flat; session 42:
+# 17.63 against 19.91 ms, command buffers off), both with their per-op profile and timeline (profile_ops.py)
+# and command buffers off so that every kernel names its HLO op, on one card; then 1-seed training end to end
+# (reacher-easy, MJX with physics=host as the queue runs, 2nd period of 5000 env steps) with the tree and the
+# flat optimizer layout (whether flat's gain holds inside training, with command buffers on: decides the
+# default), then 5 seeds in one process (#5's "5 seeds in one process", never measured with the queue's
+# physics; cut at 205 s in session 42), the dm_control backend end to end with 5 seeds (#4; cut by the
+# deadline in sessions 40-42), the update with the space-to-depth stem (--set=encoder_stem=space_to_depth;
+# session 41 measured it 1.18-1.20x slower in the update though faster on the encoder alone; profiled the same
+# way), dm_control with 1 seed, bfloat16 convs with and without the stem, every lax.scan rolled vs unrolled
+# (probes/scan_unroll.py), whether the MJX step's nested jits are inlined (probes/nested_jit_inlined.py), the
+# first conv layer alone under four equal formulations (probes/first_conv.py; measured in session 42) and the
+# replay's flat vs two-level sampler (probes/per_cdf_precision.py).
 # Run after the tool's wheel prefix:
 #   DEADLINE=540 bash experiments/device_bench.sh
 # DEADLINE (s) bounds the whole script; a step starts only with 30 s left and is cut at its own cap or the
@@ -34,9 +36,11 @@ step update_profile 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --p
   --json_out=$OUT/update_profile.json
 step update_flat 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --profile \
   --set=optimizer_layout=flat --json_out=$OUT/update_flat.json
-step first_conv 60 python3 experiments/probes/first_conv.py
-step train_host_5 400 $B --parts=train --train_backends=mjx --tasks=reacher-easy --train_env_steps=10000 \
-  --set=seed_steps=250 --set=physics=host --train_seeds=5,1 --json_out=$OUT/train_host_5.json
+T="$B --parts=train --train_backends=mjx --tasks=reacher-easy --train_env_steps=10000 --set=seed_steps=250 \
+  --set=physics=host"
+step train_tree_1 240 $T --train_seeds=1 --json_out=$OUT/train_tree_1.json
+step train_flat_1 240 $T --train_seeds=1 --set=optimizer_layout=flat --json_out=$OUT/train_flat_1.json
+step train_host_5 400 $T --train_seeds=5 --json_out=$OUT/train_host_5.json
 step train_dmc_5 400 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
   --train_seeds=5 --json_out=$OUT/train_dmc_5.json
 step update_s2d 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --profile \
@@ -50,5 +54,6 @@ step update_s2d_bf16 100 $B --parts=update --update_seeds=1 --repeats=10 --set=e
 step scan_rolled 90 $P --unroll=false
 step scan_unrolled 90 $P --unroll=true
 step nested_jit 60 python3 experiments/probes/nested_jit_inlined.py
+step first_conv 60 python3 experiments/probes/first_conv.py
 step per_sampler 45 python3 experiments/probes/per_cdf_precision.py --episodes=100 --steps=250
 echo "== done $(date -u +%H:%M:%S), $(left) s of DEADLINE left" >> $LOG
