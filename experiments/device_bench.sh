@@ -15,14 +15,16 @@
 # replay's flat vs two-level sampler (probes/per_cdf_precision.py).
 # Run after the tool's wheel prefix:
 #   DEADLINE=540 bash experiments/device_bench.sh
+# STEPS="train_tree_1 train_flat_1" runs only the named steps (in the order below), e.g. on a short budget.
 # DEADLINE (s) bounds the whole script; a step starts only with 30 s left and is cut at its own cap or the
 # deadline. Out: $OUT/bench.txt (log, printed tables and the profile) and one JSON of rows per benchmark step
 # (8 files: bench.txt and the first 7 JSONs).
-DEADLINE=${DEADLINE:-540}; START=$(date +%s)
+DEADLINE=${DEADLINE:-540}; STEPS=${STEPS:-}; START=$(date +%s)
 LOG=$OUT/bench.txt
 left() { echo $(( DEADLINE - ($(date +%s) - START) )); }
 step() {  # step NAME CAP_S COMMAND...
   local name=$1 cap=$2 t; shift 2; t=$(left)
+  if [ -n "$STEPS" ] && [[ " $STEPS " != *" $name "* ]]; then return; fi
   if [ "$t" -le 30 ]; then echo "== $name: not run, ${t} s of DEADLINE left" >> $LOG; return; fi
   [ "$cap" -lt "$t" ] && t=$cap
   echo "== $name (timeout $t s) $(date -u +%H:%M:%S)" >> $LOG
