@@ -18,7 +18,7 @@ def test_formulation_gives_the_direct_outputs_and_kernel_gradient(name):
   key_w, key_obs = jax.random.split(jax.random.PRNGKey(3))
   w = 0.05 * jax.random.normal(key_w, (7, 7, 9, 32))
   obs = jax.random.randint(key_obs, (2, 84, 84, 9), 0, 255).astype(jnp.uint8)
-  x = obs.astype(jnp.float32) / 255.0 - 0.5
+  x = first_conv.frames(obs)
   conv = first_conv.FORMULATIONS[name]
   out, reference = jax.jit(conv)(x, w), jax.jit(first_conv.direct)(x, w)
   assert out.shape == reference.shape == (2, 39, 39, 32)

@@ -10,7 +10,9 @@ Why: on an H100 this layer is over half the update's kernel time, its cuDNN kern
   pad16      the 9 input channels zero-padded to 16 (input and kernel), a width tensor-core kernels tile
   s2d        the library's encoder_stem=space_to_depth (stride-1 4x4 conv over 42x42x36)
   patches    im2col: lax.conv_general_dilated_patches (39x39x441 per image) then one matmul with the kernel
-Each is timed on the frames' x / 255 - 0.5 (fused in, as in the update) for `forward` (sum of relu(conv)^2)
+The conv has no bias (the library's nn.Conv adds one). Each is timed on `frames(obs)` = x / 255 - 0.5 of
+uint8 frames (the library's encoder takes x / 255; either is one elementwise op XLA fuses into the conv's
+input) for `forward` (sum of relu(conv)^2)
 and `weight grad` (the gradient of that sum with respect to the kernel only: the update never needs the
 input's gradient). Median of --repeats calls after a warm-up. Before timing, each formulation's outputs and
 kernel gradient are checked against direct's (max |diff| printed, relative to max |direct|).
@@ -60,9 +62,13 @@ def patches(x, w):
 FORMULATIONS = {'direct': direct, 'pad16': pad16, 's2d': s2d, 'patches': patches}
 
 
+def frames(obs):
+  """uint8 frames (N, 84, 84, 9) -> float32 conv inputs."""
+  return obs.astype(jnp.float32) / 255.0 - 0.5
+
+
 def loss(conv, w, obs):
-  x = obs.astype(jnp.float32) / 255.0 - 0.5
-  return jnp.sum(jax.nn.relu(conv(x, w)) ** 2)
+  return jnp.sum(jax.nn.relu(conv(frames(obs), w)) ** 2)
 
 
 def main(argv):
@@ -70,18 +76,19 @@ def main(argv):
   key_w, key_obs = jax.random.split(jax.random.PRNGKey(0))
   w = 0.05 * jax.random.normal(key_w, (7, 7, 9, 32))
   obs = jax.random.randint(key_obs, (_IMAGES.value, 84, 84, 9), 0, 255).astype(jnp.uint8)
-  x = obs.astype(jnp.float32) / 255.0 - 0.5
+  x = frames(obs)
   reference = jax.jit(direct)(x, w)
-  reference_grad = jax.jit(jax.grad(lambda w_, o: loss(direct, w_, o)))(w, obs)
+  reference_grad = None
   print(f'# {jax.devices()[0].device_kind}; {_IMAGES.value} images, float32 (default matmul precision)')
   for name, conv in FORMULATIONS.items():
-    out = jax.jit(conv)(x, w)
-    grad = jax.jit(jax.grad(lambda w_, o, c=conv: loss(c, w_, o)))(w, obs)
-    out_diff = float(jnp.max(jnp.abs(out - reference)) / jnp.max(jnp.abs(reference)))
+    forward = jax.jit(lambda w_, o, c=conv: loss(c, w_, o)).lower(w, obs).compile()
+    weight_grad = jax.jit(jax.grad(lambda w_, o, c=conv: loss(c, w_, o))).lower(w, obs).compile()
+    grad = weight_grad(w, obs)
+    reference_grad = grad if reference_grad is None else reference_grad  # direct comes first
+    out_diff = float(jnp.max(jnp.abs(jax.jit(conv)(x, w) - reference)) / jnp.max(jnp.abs(reference)))
     grad_diff = float(jnp.max(jnp.abs(grad - reference_grad)) / jnp.max(jnp.abs(reference_grad)))
-    for what, fn in (('forward', jax.jit(lambda w_, o, c=conv: loss(c, w_, o))),
-                     ('weight grad', jax.jit(jax.grad(lambda w_, o, c=conv: loss(c, w_, o))))):
-      seconds = median_seconds(fn.lower(w, obs).compile(), w, obs, repeats=_REPEATS.value)
+    for what, fn in (('forward', forward), ('weight grad', weight_grad)):
+      seconds = median_seconds(fn, w, obs, repeats=_REPEATS.value)
       print(f'{name:8s} {what:12s} {1e3 * seconds:8.3f} ms   (vs direct: outputs {out_diff:.1e}, '
             f'kernel grad {grad_diff:.1e} relative)', flush=True)
 
