@@ -1,21 +1,22 @@
 #!/bin/bash
 # The GPU measurements for one device command, in this order (a short DEADLINE drops the last): first the
 # default update and the update with the optimiser's groups raveled (--set=optimizer_layout=flat; session 42:
-# 17.63 against 19.91 ms, command buffers off), both with their per-op profile and timeline (profile_ops.py)
-# and command buffers off so that every kernel names its HLO op, on one card; then 1-seed training end to end
-# (reacher-easy, MJX with physics=host as the queue runs, 2nd period of 5000 env steps) with the tree and the
-# flat optimizer layout (whether flat's gain holds inside training, with command buffers on: decides the
-# default), then 5 seeds in one process (#5's "5 seeds in one process", never measured with the queue's
-# physics; cut at 205 s in session 42), the dm_control backend end to end with 5 seeds (#4; cut by the
-# deadline in sessions 40-42), the update with the space-to-depth stem (--set=encoder_stem=space_to_depth;
-# session 41 measured it 1.18-1.20x slower in the update though faster on the encoder alone; profiled the same
-# way), dm_control with 1 seed, bfloat16 convs with and without the stem, every lax.scan rolled vs unrolled
-# (probes/scan_unroll.py), whether the MJX step's nested jits are inlined (probes/nested_jit_inlined.py), the
-# first conv layer alone under four equal formulations (probes/first_conv.py; measured in session 42) and the
-# replay's flat vs two-level sampler (probes/per_cdf_precision.py).
+# 17.63 against 19.91 ms, command buffers off), both with their per-op profile and timeline (profile_ops.py) and
+# command buffers off so that every kernel names its HLO op, on one card; then 5 seeds in one process (#5's "5
+# seeds in one process": reacher-easy, MJX with physics=host as the queue runs, 2nd period of 5000 env steps;
+# never measured with the queue's physics, cut at 205 s in session 42), the dm_control backend end to end with 5
+# seeds (#4; cut by the deadline in sessions 40-42), the update with the space-to-depth stem
+# (--set=encoder_stem=space_to_depth; session 41 measured it 1.18-1.20x slower in the update though faster on
+# the encoder alone; profiled the same way), dm_control with 1 seed, bfloat16 convs with and without the stem,
+# every lax.scan rolled vs unrolled (probes/scan_unroll.py), whether the MJX step's nested jits are inlined
+# (probes/nested_jit_inlined.py), the first conv layer alone under four equal formulations
+# (probes/first_conv.py; measured in session 42), the replay's flat vs two-level sampler
+# (probes/per_cdf_precision.py) and last 1-seed training with the tree and the flat optimizer layout (session
+# 43, an H200: 24.44 against 24.54 s for 1250 agent steps, no gain in training, so tree stays the default; rerun
+# to check it on another card).
 # Run after the tool's wheel prefix:
 #   DEADLINE=540 bash experiments/device_bench.sh
-# STEPS="train_tree_1 train_flat_1" runs only the named steps (in the order below), e.g. on a short budget.
+# STEPS="train_host_5 train_dmc_5" runs only the named steps (in the order below), e.g. on a short budget.
 # DEADLINE (s) bounds the whole script; a step starts only with 30 s left and is cut at its own cap or the
 # deadline. Out: $OUT/bench.txt (log, printed tables and the profile) and one JSON of rows per benchmark step
 # (8 files: bench.txt and the first 7 JSONs).
@@ -40,8 +41,6 @@ step update_flat 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --prof
   --set=optimizer_layout=flat --json_out=$OUT/update_flat.json
 T="$B --parts=train --train_backends=mjx --tasks=reacher-easy --train_env_steps=10000 --set=seed_steps=250 \
   --set=physics=host"
-step train_tree_1 240 $T --train_seeds=1 --json_out=$OUT/train_tree_1.json
-step train_flat_1 240 $T --train_seeds=1 --set=optimizer_layout=flat --json_out=$OUT/train_flat_1.json
 step train_host_5 400 $T --train_seeds=5 --json_out=$OUT/train_host_5.json
 step train_dmc_5 400 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
   --train_seeds=5 --json_out=$OUT/train_dmc_5.json
@@ -58,4 +57,6 @@ step scan_unrolled 90 $P --unroll=true
 step nested_jit 60 python3 experiments/probes/nested_jit_inlined.py
 step first_conv 60 python3 experiments/probes/first_conv.py
 step per_sampler 45 python3 experiments/probes/per_cdf_precision.py --episodes=100 --steps=250
+step train_tree_1 240 $T --train_seeds=1 --json_out=$OUT/train_tree_1.json
+step train_flat_1 240 $T --train_seeds=1 --set=optimizer_layout=flat --json_out=$OUT/train_flat_1.json
 echo "== done $(date -u +%H:%M:%S), $(left) s of DEADLINE left" >> $LOG
