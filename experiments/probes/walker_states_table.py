@@ -38,6 +38,7 @@ VARIANTS = {  # file prefix -> the flags of experiments/train.py beside --preset
     'noinv': '--set=inverse_coef=0 (20k runs, results/bench/walker_states_noinverse_2026-12-22)',
     'tdmpc_int': '--planner=tdmpc --intrinsic',
     'ccem_c033': '--set=intrinsic_weight=0.0333 (C / (H + 1))',
+    'ccem_l2': '--set=intrinsic_norm=l2 (the authors\' Eq. 3 distance; walker_states_l2_2026-12-23)',
 }
 
 _DIR = flags.DEFINE_list('dir', [RESULTS], 'Folder(s) of the stored runs (comma-separated; a seed of a variant '
