@@ -41,8 +41,10 @@ step update_flat 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --prof
   --set=optimizer_layout=flat --json_out=$OUT/update_flat.json
 T="$B --parts=train --train_backends=mjx --tasks=reacher-easy --train_env_steps=10000 --set=seed_steps=250 \
   --set=physics=host"
-step train_host_5 400 $T --train_seeds=5 --json_out=$OUT/train_host_5.json
-step train_dmc_5 400 $B --parts=train --train_backends=dmc --train_env_steps=10000 --set=seed_steps=250 \
+# 5 seeds: periods of 2000 env steps (500 agent steps); 10000 did not finish in 400 s (session 44: compile and
+# 1st period 264 s, the 2nd not ended 119 s later).
+step train_host_5 450 $T --train_seeds=5 --train_env_steps=4000 --json_out=$OUT/train_host_5.json
+step train_dmc_5 400 $B --parts=train --train_backends=dmc --train_env_steps=4000 --set=seed_steps=250 \
   --train_seeds=5 --json_out=$OUT/train_dmc_5.json
 step update_s2d 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --profile \
   --set=encoder_stem=space_to_depth --json_out=$OUT/update_s2d.json
