@@ -314,7 +314,9 @@ def bench_train():
                          env_steps=steps, eval_every=steps // 2)
         with tempfile.TemporaryDirectory() as workdir:
           t0 = time.perf_counter()
-          train.train_and_evaluate(config, workdir, log_stream=open(os.devnull, 'w'))
+          # Each period's progress line goes to stdout as it ends, so a run cut by a time limit still
+          # shows how far it got (session 44 lost a 5-seed row that printed nothing).
+          train.train_and_evaluate(config, workdir, log_stream=sys.stdout)
           seconds = time.perf_counter() - t0
           with open(os.path.join(workdir, 'metrics.jsonl')) as f:
             last = [json.loads(line) for line in f][-1]
