@@ -41,7 +41,7 @@ step update_flat 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --prof
   --set=optimizer_layout=flat --json_out=$OUT/update_flat.json
 T="$B --parts=train --train_backends=mjx --tasks=reacher-easy --train_env_steps=10000 --set=seed_steps=250 \
   --set=physics=host"
-# 5 seeds: periods of 2000 env steps (500 agent steps); 10000 did not finish in 400 s (session 44: compile and
+# 5 seeds: periods of 2000 env steps (500 agent steps; the later --train_env_steps overrides T's); 10000 did not finish in 400 s (session 44: compile and
 # 1st period 264 s, the 2nd not ended 119 s later).
 step train_host_5 450 $T --train_seeds=5 --train_env_steps=4000 --json_out=$OUT/train_host_5.json
 step train_dmc_5 400 $B --parts=train --train_backends=dmc --train_env_steps=4000 --set=seed_steps=250 \
