@@ -41,7 +41,6 @@ INVERSE_REDUCTIONS = ('sum', 'mean')
 CONSISTENCY_REDUCTIONS = ('mean', 'sum')
 ENCODER_DTYPES = ('float32', 'bfloat16')
 ENCODER_STEMS = ('direct', 'space_to_depth')
-ENCODER_CONVS = ('lax', 'patches')
 SEED_UPDATES = ('auto', 'map', 'encoder_map', 'vmap')
 ENCODER_ADAMS = ('per_loss', 'shared')
 OPTIMIZER_LAYOUTS = ('tree', 'flat')
@@ -110,9 +109,6 @@ class Config:
   num_channels: int = 32  # Channels of every conv layer of the pixel encoder.
   encoder_dtype: str = 'float32'  # Conv arithmetic: 'float32' or 'bfloat16' (params stay float32).
   encoder_stem: str = 'direct'  # First conv as a stride-2 conv, or 'space_to_depth' (same outputs; speed).
-  # Every conv as a conv ('lax') or as window slices times the kernel ('patches': same outputs; a vmap over
-  # seeds then batches matmuls, not one grouped conv).
-  encoder_conv: str = 'lax'
   action_feature_dim: int = 16  # Output of the action encoder g_psi (LayerNorm).
 
   # --- Planner (TD-MPC CEM) ---
@@ -243,9 +239,6 @@ class Config:
     _require(self.encoder_dtype in ENCODER_DTYPES, 'encoder_dtype', self.encoder_dtype,
              ', '.join(ENCODER_DTYPES))
     _require(self.encoder_stem in ENCODER_STEMS, 'encoder_stem', self.encoder_stem, ', '.join(ENCODER_STEMS))
-    _require(self.encoder_conv in ENCODER_CONVS, 'encoder_conv', self.encoder_conv, ', '.join(ENCODER_CONVS))
-    _require(self.encoder_conv == 'lax' or self.encoder_stem == 'direct', 'encoder_stem', self.encoder_stem,
-             "direct (with encoder_conv='patches', which computes the first conv too)")
     _require(self.encoder_adam in ENCODER_ADAMS, 'encoder_adam', self.encoder_adam,
              ', '.join(ENCODER_ADAMS))
     _require(self.optimizer_layout in OPTIMIZER_LAYOUTS, 'optimizer_layout', self.optimizer_layout,

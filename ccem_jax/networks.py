@@ -93,35 +93,6 @@ class SpaceToDepthConv(nn.Module):
     return y[:, :out_h, :out_w] + bias
 
 
-def conv_patches(x: chex.Array, k: int, stride: int = 2) -> chex.Array:
-  """(N, H, W, C) -> (N, oh, ow, k * k * C): the k x k VALID windows at `stride`, flattened in the order
-  of a (k, k, C, F) kernel's first three axes, by k * k strided slices (no convolution)."""
-  chex.assert_rank(x, 4)
-  n, h, w, c = x.shape
-  oh, ow = (h - k) // stride + 1, (w - k) // stride + 1
-  windows = [jax.lax.slice(x, (0, i, j, 0), (n, i + stride * (oh - 1) + 1, j + stride * (ow - 1) + 1, c),
-                           (1, stride, stride, 1)) for i in range(k) for j in range(k)]
-  return jnp.stack(windows, axis=3).reshape(n, oh, ow, k * k * c)
-
-
-class PatchesConv(nn.Module):
-  """A k x k, stride-2, VALID conv with `nn.Conv`'s parameters ('kernel' (k, k, C, F), 'bias') and outputs,
-  computed as `conv_patches` times the kernel: one matmul. Vmapped over per-seed weights it becomes a
-  batched matmul, where a conv becomes one grouped convolution (slow on GPUs: BUILD_NOTES.md "Grouped
-  convolutions"). Equal to `nn.Conv` up to float rounding (tests/test_agent.py)."""
-  features: int
-  kernel_size: int
-  dtype: Any = jnp.float32
-
-  @nn.compact
-  def __call__(self, x):
-    k = self.kernel_size
-    kernel = self.param('kernel', _conv_init, (k, k, x.shape[-1], self.features), jnp.float32)
-    bias = self.param('bias', nn.initializers.zeros, (self.features,), jnp.float32)
-    x, kernel, bias = x.astype(self.dtype), kernel.astype(self.dtype), bias.astype(self.dtype)
-    return conv_patches(x, k) @ kernel.reshape(-1, self.features) + bias
-
-
 class PixelEncoder(nn.Module):
   """x/255 -> 4 convs (k7 s2, k5 s2, k3 s2, k3 s2; ReLU) -> flatten -> linear latent_dim.
 
@@ -129,15 +100,12 @@ class PixelEncoder(nn.Module):
 
   `dtype` is the arithmetic of the convs (float32, or bfloat16 as an opt-in for speed); parameters and
   the linear head stay float32, so z is float32 either way. `stem` is how the first conv is computed:
-  'direct' (`nn.Conv`) or 'space_to_depth' (`SpaceToDepthConv`); `conv` how every other conv is (and,
-  with 'patches', the first too): 'lax' (`nn.Conv`) or 'patches' (`PatchesConv`). The parameters are the
-  same every way.
+  'direct' (`nn.Conv`) or 'space_to_depth' (`SpaceToDepthConv`); the parameters are the same either way.
   """
   num_channels: int
   latent_dim: int
   dtype: Any = jnp.float32
   stem: str = 'direct'
-  conv: str = 'lax'
 
   @nn.compact
   def __call__(self, obs):
@@ -146,9 +114,6 @@ class PixelEncoder(nn.Module):
     for i, kernel in enumerate((7, 5, 3, 3)):
       if i == 0 and self.stem == 'space_to_depth':
         x = nn.relu(SpaceToDepthConv(self.num_channels, kernel, self.dtype, name='Conv_0')(x))
-        continue
-      if self.conv == 'patches':
-        x = nn.relu(PatchesConv(self.num_channels, kernel, self.dtype, name=f'Conv_{i}')(x))
         continue
       x = nn.Conv(self.num_channels, (kernel, kernel), strides=(2, 2), padding='VALID',
                   kernel_init=_conv_init, bias_init=nn.initializers.zeros, dtype=self.dtype,
@@ -201,8 +166,7 @@ def make_networks(config: Config, obs_shape: Sequence[int], action_dim: int) -> 
   obs_shape = tuple(obs_shape)
   latent, mlp = config.latent_dim, config.mlp_dim
   if len(obs_shape) == 3:
-    encoder = PixelEncoder(config.num_channels, latent, jnp.dtype(config.encoder_dtype), config.encoder_stem,
-                           config.encoder_conv)
+    encoder = PixelEncoder(config.num_channels, latent, jnp.dtype(config.encoder_dtype), config.encoder_stem)
   elif len(obs_shape) == 1:
     encoder = MLP((config.enc_dim, latent))
   else:

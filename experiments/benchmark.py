@@ -157,8 +157,7 @@ def bench_update():
         note += (f'; floor at {peak[0]} {"BF16" if bf16 else "TF32"} {rate / 1e12:.0f} TFLOP/s '
                  f'{1e3 * floor:.3f} ms, measured/floor {seconds / floor:.1f}x')
       stem = '' if config.encoder_stem == 'direct' else f', {config.encoder_stem} stem'
-      conv = 'conv' if config.encoder_conv == 'lax' else 'patches conv'
-      _row('update', f'{config.obs} B={B} H={H} {config.encoder_dtype} {conv}{stem}', seeds, seconds, seeds,
+      _row('update', f'{config.obs} B={B} H={H} {config.encoder_dtype} conv{stem}', seeds, seconds, seeds,
            'updates', note)
 
 

@@ -465,25 +465,22 @@ def test_space_to_depth_conv_equals_the_stride2_conv(size, kernel):
   np.testing.assert_allclose(via_depth, direct, atol=1e-5)
 
 
-@pytest.mark.parametrize('way', [dict(encoder_stem='space_to_depth'), dict(encoder_conv='patches')])
-def test_other_conv_ways_have_the_same_params_latents_and_gradients(way):
+def test_space_to_depth_stem_has_the_same_params_latents_and_gradients():
   obs_shape = (84, 84, 9)
   obs = jax.random.randint(jax.random.PRNGKey(3), (3, 2) + obs_shape, 0, 256).astype(jnp.uint8)
   params, latents, grads = {}, {}, {}
-  for name, settings in (('direct', {}), ('other', way)):
-    config = _config(obs='pixels', horizon=2, batch_size=4, **settings)
+  for stem in ('direct', 'space_to_depth'):
+    config = _config(obs='pixels', horizon=2, batch_size=4, encoder_stem=stem)
     nets = make_networks(config, obs_shape, 2)
-    params[name] = nets.init(jax.random.PRNGKey(0))['encoder']
-    # Per-seed weights, vmapped as `seed_update='vmap'` does: a grouped conv, or batched matmuls.
-    stacked = jax.tree.map(lambda p: jnp.stack([p, 1.5 * p, -p]), params[name])
-    encode = jax.jit(jax.vmap(nets.encode))
-    latents[name] = encode(stacked, obs)
-    grads[name] = jax.jit(jax.grad(lambda p: jnp.sum(jnp.sin(encode(p, obs)))))(stacked)
-  chex.assert_trees_all_equal(params['direct'], params['other'])  # checkpoints are interchangeable
-  chex.assert_shape(latents['other'], (3, 2, config.latent_dim))
+    params[stem] = nets.init(jax.random.PRNGKey(0))['encoder']
+    encode = jax.jit(jax.vmap(nets.encode, in_axes=(None, 0)))  # mapped over a leading axis, as per seed
+    latents[stem] = encode(params[stem], obs)
+    grads[stem] = jax.jit(jax.grad(lambda p: jnp.sum(jnp.sin(encode(p, obs)))))(params[stem])
+  chex.assert_trees_all_equal(params['direct'], params['space_to_depth'])  # checkpoints are interchangeable
+  chex.assert_shape(latents['space_to_depth'], (3, 2, config.latent_dim))
   scale = float(jnp.max(jnp.abs(latents['direct'])))
-  np.testing.assert_allclose(latents['other'], latents['direct'], atol=1e-5 * scale)
-  for a, b in zip(jax.tree.leaves(grads['direct']), jax.tree.leaves(grads['other'])):
+  np.testing.assert_allclose(latents['space_to_depth'], latents['direct'], atol=1e-5 * scale)
+  for a, b in zip(jax.tree.leaves(grads['direct']), jax.tree.leaves(grads['space_to_depth'])):
     np.testing.assert_allclose(b, a, atol=1e-4 * float(jnp.max(jnp.abs(a))))
 
 

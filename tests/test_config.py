@@ -23,8 +23,6 @@ from ccem_jax.config import TASKS, VARIANTS, Config
     (dict(encoder_dtype='float16'), 'encoder_dtype', 'float32, bfloat16'),
     (dict(encoder_adam='joint'), 'encoder_adam', 'per_loss, shared'),
     (dict(encoder_stem='im2col'), 'encoder_stem', 'direct, space_to_depth'),
-    (dict(encoder_conv='im2col'), 'encoder_conv', 'lax, patches'),
-    (dict(encoder_conv='patches', encoder_stem='space_to_depth'), 'encoder_stem', "direct (with encoder_conv"),
     (dict(optimizer_layout='vector'), 'optimizer_layout', 'tree, flat'),
     (dict(rho=1.5), 'rho', 'a number in [0, 1]'),
     (dict(episode_length=999), 'episode_length', 'a multiple of the action repeat 8'),
