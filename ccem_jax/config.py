@@ -96,7 +96,7 @@ class Config:
   intrinsic: Optional[bool] = None  # Train Q on r_e + r_i (Eq. 4); None: True only for 'ccem'.
   contrastive: bool = True  # Add the temporal InfoNCE loss (Eq. 11).
 
-  # --- Paper vs authors' code options (defaults follow the paper) ---
+  # --- Paper vs authors' code options (defaults follow the paper, except consistency_reduction) ---
   intrinsic_norm: str = 'squared'  # Eq. 3 uses ||.||^2; the authors' code uses ||.||_2.
   intrinsic_decay_clock: str = 'env_step'  # E_t of Eq. 3; the code decays with the update step.
   inverse_reduction: str = 'sum'  # Eq. 2 sums squares over action dims; the code takes the mean.

@@ -15,8 +15,9 @@ Prioritised replay (Schaul et al. 2016, as TD-MPC): slice start i is drawn with 
   P(i) = p_i^alpha / sum_k p_k^alpha,
 over the starts of complete episodes that leave room for H actions; its importance weight is
   w_i = (N P(i))^-beta / max_{j in batch} (N P(j))^-beta,   N = number of sampleable starts.
-An update stores p_i = |td_i| + 1e-6; an episode that completes gets, at every start, the max of the
-priorities then stored in complete episodes (1 while there are none), as TD-MPC's `ReplayBuffer.add`.
+An update stores p_i = min(|td_i|, 1e4) + 1e-6 (TD-MPC's clamp); an episode that completes gets, at every
+start, the max of the priorities then stored in complete episodes (1 while there are none), as TD-MPC's
+`ReplayBuffer.add`.
 Draws invert the CDF in two levels, an episode and then a start within it (`two_level_cdfs`), so float32
 keeps each P(i) to a few 1e-3 even at 250k stored steps.
 """
