@@ -11,7 +11,9 @@
 # Session 12 ran the same commands as scratch/gpu_q1.sh.
 # Files land directly in $OUT (3 per run + smi.csv + q0.txt <= 8 files for two runs). A background loop
 # copies each run's eval.csv / metrics.jsonl every 10 s, so a kill by the tool still brings rows back.
+# TASKS: the queue's --queue_tasks (comma-separated; default every task), e.g. TASKS=cartpole-swingup.
 HARD=${HARD:-460}; LIMIT=${LIMIT:-420}; MIN_START=${MIN_START:-150}; WORKERS=${WORKERS:-1}; RUN=${RUN:-}
+TASKS=${TASKS:-}
 if [ -n "$RUN" ] && [ "$WORKERS" != 1 ]; then echo "invalid WORKERS=$WORKERS with RUN: allowed 1" >&2; exit 2; fi
 touch /tmp/queue_call_start  # runs finished before this call are not copied again (8 files per command)
 nvidia-smi -L > $OUT/q0.txt 2>&1
@@ -27,7 +29,7 @@ date -u >> $OUT/q0.txt
 # logs go to /tmp and are appended to q0.txt at the end (3 files per run: two runs + smi.csv + q0.txt = 8).
 for ((w = 0; w < WORKERS; w++)); do
   if [ -n "$RUN" ]; then MODE="run $RUN --split_seeds --set=physics=host"
-  else MODE="queue --workers=$WORKERS --worker=$w"; fi
+  else MODE="queue --workers=$WORKERS --worker=$w --queue_tasks=$TASKS"; fi
   ( timeout $HARD python3 experiments/paper.py $MODE --out=$OUT --update_ms=20 \
       --time_limit_s=$LIMIT --min_start_s=$MIN_START > /tmp/queue_w$w.txt 2>&1
     echo "worker $w rc=$? at $(date -u)" >> /tmp/queue_w$w.txt ) &

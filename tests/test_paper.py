@@ -150,6 +150,17 @@ def test_queue_lists_the_planned_seeds_not_yet_stored_in_plan_order(tmp_path):
       ('cartpole-swingup', 'ccem', 'dmc', s) for s in range(3)]
 
 
+def test_queue_tasks_keeps_the_queue_to_those_tasks_in_plan_order(tmp_path):
+  plan = [('cheetah-run', 'ccem', 'mjx'), ('cartpole-swingup', 'tdmpc', 'mjx'),
+          ('cheetah-run', 'tdmpc', 'mjx'), ('cartpole-swingup', 'ccem', 'dmc')]
+  todo = paper.queue(str(tmp_path), 100_000, plan=plan, num_seeds=2, tasks=['cartpole-swingup'])
+  assert todo == [('cartpole-swingup', 'tdmpc', 'mjx', 0), ('cartpole-swingup', 'tdmpc', 'mjx', 1),
+                  ('cartpole-swingup', 'ccem', 'dmc', 0), ('cartpole-swingup', 'ccem', 'dmc', 1)]
+  assert len(paper.queue(str(tmp_path), 100_000, plan=plan, num_seeds=2)) == 8  # empty: every task
+  with pytest.raises(ValueError, match="invalid queue_tasks entry 'cartpole': allowed finger-spin, cartpole-swingup, "):
+    paper.queue(str(tmp_path), 100_000, plan=plan, tasks=['cartpole'])
+
+
 def test_queue_configs_are_one_seed_runs_named_as_collect_reads_them(tmp_path):
   configs = paper.queue_configs({}, 100_000, results=str(tmp_path))  # physics=host unless --set says
   assert paper.queue_configs({'physics': 'mjx'}, 100_000, results=str(tmp_path))[0][0].physics == 'mjx'
