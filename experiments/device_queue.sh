@@ -9,7 +9,7 @@
 # RUN='--task=cartpole-swingup --variant=tdmpc --seed=1 --num_seeds=2' MIN_START=250: named 1-seed runs one
 # after another, for a budget too short for the queue's next run (one worker only).
 # Session 12 ran the same commands as scratch/gpu_q1.sh.
-# Files land directly in $OUT (3 per run + smi.csv + q0.txt <= 8 files for two runs). A background loop
+# Files land directly in $OUT (3 per run + q0.txt + the compilation cache <= 8 files for two runs). A background loop
 # copies each run's eval.csv / metrics.jsonl every 10 s, so a kill by the tool still brings rows back.
 # TASKS: the queue's --queue_tasks (comma-separated; default every task), e.g. TASKS=cartpole-swingup.
 HARD=${HARD:-460}; LIMIT=${LIMIT:-420}; MIN_START=${MIN_START:-150}; WORKERS=${WORKERS:-1}; RUN=${RUN:-}
@@ -17,7 +17,18 @@ TASKS=${TASKS:-}
 if [ -n "$RUN" ] && [ "$WORKERS" != 1 ]; then echo "invalid WORKERS=$WORKERS with RUN: allowed 1" >&2; exit 2; fi
 touch /tmp/queue_call_start  # runs finished before this call are not copied again (8 files per command)
 nvidia-smi -L > $OUT/q0.txt 2>&1
-nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used,power.draw --format=csv -l 5 > $OUT/smi.csv 2>&1 &
+# The compilation cache of an earlier machine with this card, if this one has none yet: carry .jax_cache (the
+# files earlier calls brought back as $OUT/jax_cache__<card>.tgz, stored there as <card>.tgz). JAX keys each
+# program by its HLO, jax/XLA versions, flags and device kind, so a stale or foreign entry is never used.
+CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1 | tr -c 'A-Za-z0-9\n' '_')
+export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jax_cache}
+mkdir -p $JAX_COMPILATION_CACHE_DIR
+if [ -f .jax_cache/$CARD.tgz ] && [ -z "$(ls -A $JAX_COMPILATION_CACHE_DIR)" ]; then
+  tar xzf .jax_cache/$CARD.tgz -C $JAX_COMPILATION_CACHE_DIR && echo "cache: $(ls $JAX_COMPILATION_CACHE_DIR | wc -l) \
+files from .jax_cache/$CARD.tgz" >> $OUT/q0.txt
+else echo "cache: none carried for $CARD, or this machine has one" >> $OUT/q0.txt; fi
+# nvidia-smi's samples go to q0.txt at the end (one file fewer: 8 files per command).
+nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used,power.draw --format=csv -l 5 > /tmp/smi.csv 2>&1 &
 SMI=$!
 ( while sleep 10; do for d in /tmp/*__*__s*-*/; do [ -n "$(find $d -maxdepth 1 -name eval.csv \
     -newer /tmp/queue_call_start)" ] || continue; n=$(basename $d)
@@ -26,7 +37,7 @@ SMI=$!
 CP=$!
 date -u >> $OUT/q0.txt
 # WORKERS=2: two processes share the GPU, each training every second queued run (paper.py --workers); their
-# logs go to /tmp and are appended to q0.txt at the end (3 files per run: two runs + smi.csv + q0.txt = 8).
+# logs go to /tmp and are appended to q0.txt at the end (3 files per run: two runs + q0.txt + the cache = 8).
 for ((w = 0; w < WORKERS; w++)); do
   if [ -n "$RUN" ]; then MODE="run $RUN --split_seeds --set=physics=host"
   else MODE="queue --workers=$WORKERS --worker=$w --queue_tasks=$TASKS"; fi
@@ -39,5 +50,11 @@ wait "${PIDS[@]}"
 for ((w = 0; w < WORKERS; w++)); do echo "== worker $w" >> $OUT/q0.txt; cat /tmp/queue_w$w.txt >> $OUT/q0.txt; done
 date -u >> $OUT/q0.txt
 kill $SMI $CP
+echo "== nvidia-smi every 5 s" >> $OUT/q0.txt; cat /tmp/smi.csv >> $OUT/q0.txt
+# The cache back, for the next machine with this card, if it fits one returned file (16 MB).
+tar czf /tmp/jax_cache.tgz -C $JAX_COMPILATION_CACHE_DIR . && SIZE=$(stat -c %s /tmp/jax_cache.tgz)
+echo "cache: $(ls $JAX_COMPILATION_CACHE_DIR | wc -l) files, $(du -sb $JAX_COMPILATION_CACHE_DIR | cut -f1) bytes, \
+$SIZE bytes compressed" >> $OUT/q0.txt
+if [ "$SIZE" -le 16000000 ]; then cp /tmp/jax_cache.tgz $OUT/jax_cache__$CARD.tgz; fi
 python3 -c 'import jax; print("jax", jax.__version__, jax.devices())' >> $OUT/q0.txt 2>&1
 ls -la $OUT >> $OUT/q0.txt
