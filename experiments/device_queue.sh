@@ -19,7 +19,8 @@ touch /tmp/queue_call_start  # runs finished before this call are not copied aga
 nvidia-smi -L > $OUT/q0.txt 2>&1
 # The compilation cache of an earlier machine with this card, if this one has none yet: carry .jax_cache (the
 # files earlier calls brought back as $OUT/jax_cache__<card>.tgz, stored there as <card>.tgz). JAX keys each
-# program by its HLO, jax/XLA versions, flags and device kind, so a stale or foreign entry is never used.
+# program by its HLO, jax/XLA versions, flags and device kind, so a stale or foreign entry is never used; the
+# key also holds the cache's own path (XLA's autotune folder inside it), so it must stay /tmp/jax_cache.
 CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1 | tr -c 'A-Za-z0-9\n' '_')
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jax_cache}
 mkdir -p $JAX_COMPILATION_CACHE_DIR
