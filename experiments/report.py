@@ -1,5 +1,6 @@
-r"""Builds results/table2.md (ours at 100k env steps beside the paper's CCEM and TD-MPC columns) and one
-learning-curve PNG per task (ours vs the paper's 100k point).
+r"""Builds results/table2.md (ours at 100k env steps beside the paper's CCEM and TD-MPC columns, then what the
+learner logged at 100k: latent scale, losses, planner std, intrinsic reward) and one learning-curve PNG per
+task (ours vs the paper's 100k point).
 
   python experiments/report.py            # reads results/<task>/<variant>/eval.csv
 
@@ -7,6 +8,8 @@ The paper's numbers are results/paper_table2.csv (a copy of Table 2). A run that
 steps is reported at its last evaluation, with that step named; a missing run is written "not run".
 """
 import csv
+import glob
+import json
 import os
 import sys
 
@@ -20,6 +23,9 @@ RESULTS = os.path.join(ROOT, 'results')
 TASKS = ('finger-spin', 'cartpole-swingup', 'reacher-easy', 'cheetah-run', 'walker-walk',
          'ball_in_cup-catch')
 VARIANTS = ('ccem', 'non_contrastive', 'non_ccem', 'tdmpc', 'ccem-dmc')
+# Period means of metrics.jsonl (train.py) that say how a run learned, for the shortfalls #6 asks about.
+DIAGNOSTICS = ('latent_scale', 'value_loss', 'consistency_loss', 'planner_std', 'intrinsic_reward_mean',
+               'max_intrinsic')
 
 
 def paper_scores(steps: str = '100k', results: str = RESULTS) -> dict:
@@ -47,6 +53,28 @@ def cell(run: str) -> str:
   if n == 1:  # one seed has no spread over seeds: a "± 0" would read as a measured std
     return f'{mean:.0f}, 1 seed{note}'
   return f'{mean:.0f} ± {std:.0f}, {n} seeds{note}'
+
+
+def logged_at(run: str, step: int = 100_000) -> dict[str, list[float]]:
+  """Each DIAGNOSTICS metric's values at `step`, one per seed that logged it, from the run's
+  metrics_s<a>-<b>.jsonl files (`paper.py collect`)."""
+  values = {name: [] for name in DIAGNOSTICS}
+  for path in sorted(glob.glob(os.path.join(run, 'metrics_s*.jsonl'))):
+    with open(path) as f:
+      for row in map(json.loads, f):
+        if row['env_step'] == step:
+          for name in DIAGNOSTICS:
+            if name in row:
+              values[name].append(float(row[name]))
+  return values
+
+
+def spread(values: list[float]) -> str:
+  """min-max over seeds and how many, or '-' when no seed logged it."""
+  if not values:
+    return '-'
+  low, high = f'{min(values):.3g}', f'{max(values):.3g}'
+  return f'{low} ({len(values)})' if low == high else f'{low}-{high} ({len(values)})'
 
 
 def other_runs(task: str, results: str = RESULTS) -> list[str]:
@@ -87,6 +115,14 @@ def main(results: str = RESULTS):
     lines += ['', 'Other runs (settings outside the paper\'s, named by `paper.py --label`; see RUNS.md):', '',
               '| task | run | ours |', '|---|---|---|']
     lines += [f'| {task} | {os.path.basename(run)} | {cell(run)} |' for task, run in others]
+  logged = [(task, variant, logged_at(os.path.join(results, task, variant))) for task in TASKS
+            for variant in VARIANTS if glob.glob(os.path.join(results, task, variant, 'metrics_s*.jsonl'))]
+  logged = [(t, v, d) for t, v, d in logged if any(d.values())]
+  if logged:
+    lines += ['', 'What the learner logged at 100k (period means; min-max over seeds, how many seeds logged '
+              'it; BUILD_NOTES.md "Losses and update" defines latent_scale):', '',
+              '| task | variant | ' + ' | '.join(DIAGNOSTICS) + ' |', '|---|---|' + '---|' * len(DIAGNOSTICS)]
+    lines += [f'| {t} | {v} | ' + ' | '.join(spread(d[n]) for n in DIAGNOSTICS) + ' |' for t, v, d in logged]
   lines += ['', 'Learning curves: ' + ', '.join(
       f'[{t}]({t}.png)' for t in TASKS if os.path.exists(os.path.join(results, f'{t}.png')))]
   with open(os.path.join(results, 'table2.md'), 'w') as f:

@@ -37,3 +37,20 @@ def test_curve_mean_std_and_seed_count_from_an_eval_csv(tmp_path):
   steps, mean, std = read_curve(path)
   assert steps.tolist() == [10_000, 20_000] and mean.tolist() == [200, 600] and std.tolist() == [100, 100]
   assert num_seeds(path) == 3
+
+
+def test_logged_diagnostics_at_100k_give_the_range_over_the_seeds_that_logged_them(tmp_path):
+  import json  # pylint: disable=import-outside-toplevel
+  shutil.copy(os.path.join(report.RESULTS, 'paper_table2.csv'), tmp_path / 'paper_table2.csv')
+  run = tmp_path / 'cheetah-run' / 'ccem'
+  _eval(str(run / 'eval.csv'), [(100_000, 0, 270), (100_000, 1, 150)])
+  # Seed 0 ran before latent_scale was logged; rows at other steps are not read.
+  (run / 'metrics_s0-0.jsonl').write_text('\n'.join(json.dumps(r) for r in [
+      {'env_step': 90_000, 'seed': 0, 'value_loss': 99.0},
+      {'env_step': 100_000, 'seed': 0, 'value_loss': 3.84, 'planner_std': 0.087}]) + '\n')
+  (run / 'metrics_s1-1.jsonl').write_text(json.dumps(
+      {'env_step': 100_000, 'seed': 1, 'value_loss': 8.72, 'planner_std': 0.11, 'latent_scale': 111.5}) + '\n')
+  assert report.logged_at(str(run))['value_loss'] == [3.84, 8.72]
+  report.main(str(tmp_path))
+  row = next(l for l in (tmp_path / 'table2.md').read_text().splitlines() if l.startswith('| cheetah-run | ccem |'))
+  assert row == '| cheetah-run | ccem | 112 (1) | 3.84-8.72 (2) | - | 0.087-0.11 (2) | - | - |'
