@@ -19,7 +19,7 @@
 # STEPS="train_host_5 train_dmc_5" runs only the named steps (in the order below), e.g. on a short budget.
 # DEADLINE (s) bounds the whole script; a step starts only with 30 s left and is cut at its own cap or the
 # deadline. Out: $OUT/bench.txt (log, printed tables and the profile) and one JSON of rows per benchmark step
-# (8 files: bench.txt and the first 7 JSONs).
+# (8 files: bench.txt and the first 7 JSONs), and the compilation cache when fewer files leave room for it.
 DEADLINE=${DEADLINE:-540}; STEPS=${STEPS:-}; START=$(date +%s)
 LOG=$OUT/bench.txt
 left() { echo $(( DEADLINE - ($(date +%s) - START) )); }
@@ -32,6 +32,7 @@ step() {  # step NAME CAP_S COMMAND...
   timeout "$t" "$@" >> $LOG 2>&1; echo "== $name: rc=$? $(date -u +%H:%M:%S)" >> $LOG
 }
 nvidia-smi -L > $LOG 2>&1
+source experiments/device_cache.sh; cache_load $LOG  # carry .jax_cache: programs compiled on an earlier machine
 B="python3 experiments/benchmark.py"
 P="python3 experiments/probes/scan_unroll.py"
 NOCB="env XLA_FLAGS=--xla_gpu_enable_command_buffer="
@@ -62,3 +63,5 @@ step per_sampler 45 python3 experiments/probes/per_cdf_precision.py --episodes=1
 step train_tree_1 240 $T --train_seeds=1 --json_out=$OUT/train_tree_1.json
 step train_flat_1 240 $T --train_seeds=1 --set=optimizer_layout=flat --json_out=$OUT/train_flat_1.json
 echo "== done $(date -u +%H:%M:%S), $(left) s of DEADLINE left" >> $LOG
+# The cache back only while it keeps the call to 8 returned files (e.g. with STEPS naming a few).
+if [ "$(ls $OUT | wc -l)" -le 7 ]; then cache_save $LOG; else echo "cache: not brought back (8 files)" >> $LOG; fi

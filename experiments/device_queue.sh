@@ -17,17 +17,8 @@ TASKS=${TASKS:-}
 if [ -n "$RUN" ] && [ "$WORKERS" != 1 ]; then echo "invalid WORKERS=$WORKERS with RUN: allowed 1" >&2; exit 2; fi
 touch /tmp/queue_call_start  # runs finished before this call are not copied again (8 files per command)
 nvidia-smi -L > $OUT/q0.txt 2>&1
-# The compilation cache of an earlier machine with this card, if this one has none yet: carry .jax_cache (the
-# files earlier calls brought back as $OUT/jax_cache__<card>.tgz, stored there as <card>.tgz). JAX keys each
-# program by its HLO, jax/XLA versions, flags and device kind, so a stale or foreign entry is never used; the
-# key also holds the cache's own path (XLA's autotune folder inside it), so it must stay /tmp/jax_cache.
-CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1 | tr -c 'A-Za-z0-9\n' '_')
-export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jax_cache}
-mkdir -p $JAX_COMPILATION_CACHE_DIR
-if [ -f .jax_cache/$CARD.tgz ] && [ -z "$(ls -A $JAX_COMPILATION_CACHE_DIR)" ]; then
-  tar xzf .jax_cache/$CARD.tgz -C $JAX_COMPILATION_CACHE_DIR && echo "cache: $(ls $JAX_COMPILATION_CACHE_DIR | wc -l) \
-files from .jax_cache/$CARD.tgz" >> $OUT/q0.txt
-else echo "cache: none carried for $CARD, or this machine has one" >> $OUT/q0.txt; fi
+# The compilation cache of an earlier machine with this card, if this one has none yet (carry .jax_cache).
+source experiments/device_cache.sh; cache_load $OUT/q0.txt
 # nvidia-smi's samples go to q0.txt at the end (one file fewer: 8 files per command).
 nvidia-smi --query-gpu=timestamp,utilization.gpu,memory.used,power.draw --format=csv -l 5 > /tmp/smi.csv 2>&1 &
 SMI=$!
@@ -52,10 +43,6 @@ for ((w = 0; w < WORKERS; w++)); do echo "== worker $w" >> $OUT/q0.txt; cat /tmp
 date -u >> $OUT/q0.txt
 kill $SMI $CP
 echo "== nvidia-smi every 5 s" >> $OUT/q0.txt; cat /tmp/smi.csv >> $OUT/q0.txt
-# The cache back, for the next machine with this card, if it fits one returned file (16 MB).
-tar czf /tmp/jax_cache.tgz -C $JAX_COMPILATION_CACHE_DIR . && SIZE=$(stat -c %s /tmp/jax_cache.tgz)
-echo "cache: $(ls $JAX_COMPILATION_CACHE_DIR | wc -l) files, $(du -sb $JAX_COMPILATION_CACHE_DIR | cut -f1) bytes, \
-$SIZE bytes compressed" >> $OUT/q0.txt
-if [ "$SIZE" -le 16000000 ]; then cp /tmp/jax_cache.tgz $OUT/jax_cache__$CARD.tgz; fi
+cache_save $OUT/q0.txt  # for the next machine with this card
 python3 -c 'import jax; print("jax", jax.__version__, jax.devices())' >> $OUT/q0.txt 2>&1
 ls -la $OUT >> $OUT/q0.txt
