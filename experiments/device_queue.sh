@@ -9,8 +9,8 @@
 # RUN='--task=cartpole-swingup --variant=tdmpc --seed=1 --num_seeds=2' MIN_START=250: named 1-seed runs one
 # after another, for a budget too short for the queue's next run (one worker only).
 # Session 12 ran the same commands as scratch/gpu_q1.sh.
-# Files land directly in $OUT (3 per run + q0.txt + the compilation cache <= 8 files for two runs). A background loop
-# copies each run's eval.csv / metrics.jsonl every 10 s, so a kill by the tool still brings rows back.
+# Files land directly in $OUT (3 per run + q0.txt + the compilation cache <= 8 files for two runs). A background
+# loop copies each run's eval.csv / metrics.jsonl every 10 s, so a kill by the tool still brings rows back.
 # TASKS: the queue's --queue_tasks (comma-separated; default every task), e.g. TASKS=cartpole-swingup.
 HARD=${HARD:-460}; LIMIT=${LIMIT:-420}; MIN_START=${MIN_START:-150}; WORKERS=${WORKERS:-1}; RUN=${RUN:-}
 TASKS=${TASKS:-}

@@ -116,8 +116,8 @@ def main(results: str = RESULTS):
               '| task | run | ours |', '|---|---|---|']
     lines += [f'| {task} | {os.path.basename(run)} | {cell(run)} |' for task, run in others]
   logged = [(task, variant, logged_at(os.path.join(results, task, variant))) for task in TASKS
-            for variant in VARIANTS if glob.glob(os.path.join(results, task, variant, 'metrics_s*.jsonl'))]
-  logged = [(t, v, d) for t, v, d in logged if any(d.values())]
+            for variant in VARIANTS]
+  logged = [(t, v, d) for t, v, d in logged if any(d.values())]  # runs with no metrics at 100k drop out
   if logged:
     lines += ['', 'What the learner logged at 100k (period means; min-max over seeds, how many seeds logged '
               'it; BUILD_NOTES.md "Losses and update" defines latent_scale):', '',

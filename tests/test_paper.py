@@ -157,7 +157,8 @@ def test_queue_tasks_keeps_the_queue_to_those_tasks_in_plan_order(tmp_path):
   assert todo == [('cartpole-swingup', 'tdmpc', 'mjx', 0), ('cartpole-swingup', 'tdmpc', 'mjx', 1),
                   ('cartpole-swingup', 'ccem', 'dmc', 0), ('cartpole-swingup', 'ccem', 'dmc', 1)]
   assert len(paper.queue(str(tmp_path), 100_000, plan=plan, num_seeds=2)) == 8  # empty: every task
-  with pytest.raises(ValueError, match="invalid queue_tasks entry 'cartpole': allowed finger-spin, cartpole-swingup, "):
+  with pytest.raises(ValueError,
+                     match="invalid queue_tasks entry 'cartpole': allowed finger-spin, cartpole-swingup, "):
     paper.queue(str(tmp_path), 100_000, plan=plan, tasks=['cartpole'])
 
 

@@ -52,5 +52,6 @@ def test_logged_diagnostics_at_100k_give_the_range_over_the_seeds_that_logged_th
       {'env_step': 100_000, 'seed': 1, 'value_loss': 8.72, 'planner_std': 0.11, 'latent_scale': 111.5}) + '\n')
   assert report.logged_at(str(run))['value_loss'] == [3.84, 8.72]
   report.main(str(tmp_path))
-  row = next(l for l in (tmp_path / 'table2.md').read_text().splitlines() if l.startswith('| cheetah-run | ccem |'))
+  table = (tmp_path / 'table2.md').read_text().splitlines()
+  row = next(l for l in table if l.startswith('| cheetah-run | ccem |'))
   assert row == '| cheetah-run | ccem | 112 (1) | 3.84-8.72 (2) | - | 0.087-0.11 (2) | - | - |'
