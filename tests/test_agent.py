@@ -503,3 +503,27 @@ def test_encoding_without_gradient_past_z0_changes_no_gradient():
     for a, b in zip(jax.tree.leaves(grads['split'][group]), jax.tree.leaves(grads['full'][group])):
       np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6)
   assert _moved({'encoder': grads['split']['encoder']}) == {'encoder'}
+
+
+@pytest.mark.parametrize('encoder_adam', ['per_loss', 'shared'])
+def test_weight_of_eq9_cancels_in_its_own_adam_group(setup, encoder_adam):
+  # Per loss, Eq. 9 is the only loss of the inverse group (the inverse model and its encoder handle), so
+  # its weight scales every gradient Adam sees there by one constant, which Adam divides out (up to its
+  # eps, and wherever the group's clip would act: off here). Shared, Eq. 9's gradient is added to Eq. 8's
+  # in the model group's Adam, so the weight changes the encoder's steps.
+  _, _, _, params, _ = setup
+  moved = {}
+  for coef in (1.0, 4.0):
+    agent = _agent(_config(encoder_adam=encoder_adam, inverse_coef=coef, grad_clip_norm=1e9))
+    state = agent.init(jax.random.PRNGKey(0)).replace(params=params)
+    update = jax.jit(agent.update)
+    for i in range(3):
+      state, _ = update(state, _batch(jax.random.PRNGKey(20 + i)), jax.random.PRNGKey(30 + i))
+    moved[coef] = {name: state.params[name] for name in ('encoder', 'inverse')}
+  gap = {name: max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(
+      jax.tree.leaves(moved[1.0][name]), jax.tree.leaves(moved[4.0][name]))) for name in moved[1.0]}
+  lr = _config().lr  # every step is about lr per element
+  if encoder_adam == 'per_loss':
+    assert max(gap.values()) < 1e-2 * lr, gap
+  else:
+    assert gap['encoder'] > 0.1 * lr, gap
