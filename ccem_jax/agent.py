@@ -186,7 +186,9 @@ def make_agent(config: Config, nets: Networks) -> Agent:
       dict of () scalars: value_loss, reward_loss, consistency_loss, policy_loss (each the batch mean
       of the lambda-weighted sum over t), told_loss (Eq. 8, importance-weighted), inverse_loss
       (Eq. 9), contrastive_loss (Eq. 11; 0 when off), intrinsic_reward_mean/max (Eq. 3 as added to
-      Eq. 4; 0 when off), max_extrinsic, max_intrinsic (the raised maxima), total (the differentiated
+      Eq. 4; 0 when off), max_extrinsic, max_intrinsic (the raised maxima), {extrinsic,intrinsic}_max_raised
+      (1.0 where this batch raised that maximum, else 0.0; a period's mean is the fraction of its updates
+      that did), total (the differentiated
       objective); and td_error (B,) the lambda-weighted L1 TD error for replay priorities.
     """
     obs, keys = prepare(batch, key)
@@ -327,6 +329,8 @@ def make_agent(config: Config, nets: Networks) -> Agent:
         intrinsic_reward_max=jnp.max(r_i),
         max_extrinsic=max_extrinsic,
         max_intrinsic=max_intrinsic,
+        extrinsic_max_raised=(max_extrinsic > state.max_extrinsic).astype(jnp.float32),
+        intrinsic_max_raised=(max_intrinsic > state.max_intrinsic).astype(jnp.float32),
         total=total,
         td_error=td_error)
     return out

@@ -237,6 +237,12 @@ def test_intrinsic_reward_max_is_c_decay_max_extrinsic(clock, env_step, decay_fa
   out = _jitted_losses(config)(state.params, state, batch, jax.random.PRNGKey(3))
   np.testing.assert_allclose(out['max_extrinsic'], 1.5)
   np.testing.assert_allclose(out['intrinsic_reward_max'], 0.2 * decay_factor * 1.5, rtol=1e-5)
+  assert float(out['extrinsic_max_raised']) == float(out['intrinsic_max_raised']) == 1.0
+  # The same batch against the maxima it raised raises neither again.
+  raised = state.replace(max_extrinsic=out['max_extrinsic'], max_intrinsic=out['max_intrinsic'])
+  again = _jitted_losses(config)(state.params, raised, batch, jax.random.PRNGKey(3))
+  assert float(again['extrinsic_max_raised']) == float(again['intrinsic_max_raised']) == 0.0
+  np.testing.assert_allclose(again['intrinsic_reward_max'], out['intrinsic_reward_max'], rtol=1e-6)
 
 
 def test_update_reduces_every_loss_on_a_fixed_batch():
