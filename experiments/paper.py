@@ -74,6 +74,9 @@ _MIN_START = flags.DEFINE_float('min_start_s', 150, 'With --split_seeds and in q
                                 'first run always starts). A run\'s checkpoint lives on the machine, so on '
                                 'the last call a machine gets, set it to a whole run\'s time (cartpole on '
                                 'an H200: about 310 s) to start no run that cannot finish.')
+_FIT_RUNS = flags.DEFINE_bool('fit_runs', False, 'With --split_seeds and in queue mode: also start no further '
+                               'run with less of --time_limit_s left than the longest run this call trained '
+                               'from its start to its end (for a last call, when the run time is unknown).')
 _QUEUE_TASKS = flags.DEFINE_list('queue_tasks', [], 'queue: train only the queued runs of these tasks (in plan '
                                   'order), e.g. cartpole-swingup, whose 1-seed runs fit one device command; '
                                   'empty: every task.')
@@ -127,17 +130,19 @@ def finished(workdir: str, chunks: int) -> bool:
 
 
 def run(configs, out: str, workroot: str, time_limit_s: float, min_start_s: float,
-        update_s: float | None) -> None:
+        update_s: float | None, fit_runs: bool = False) -> None:
   """Trains each (config, run name) of `configs` in turn in <workroot>/<run name>, resuming what an
   earlier call left, and copies the files of each run it trains to `out`; a run finished (or diverged)
   before this call is skipped, its files not copied again (the call that finished it brought them back,
   and the device tool returns at most 8 files per command). Later runs wait
   for the next call once one stops at the time limit, or when less than `min_start_s` is left. A run that
   diverges is reported (<out>/<name>__diverged.txt, and a DIVERGED file in its folder that later calls
-  skip) and the next run goes on: it would diverge again from its last checkpoint."""
+  skip) and the next run goes on: it would diverge again from its last checkpoint. With `fit_runs` a further
+  run also needs as much time left as the longest whole run (start to end) of this call took."""
   from ccem_jax import train
   start = time.time()
   started = 0  # runs this call has trained: the first always starts
+  whole_run_s = 0.0  # the longest run this call trained from its start to its end
   for config, name in configs:
     workdir = os.path.join(workroot, name)
     chunks = config.env_steps // config.eval_every
@@ -146,11 +151,13 @@ def run(configs, out: str, workroot: str, time_limit_s: float, min_start_s: floa
       print(f'{name}: finished or diverged in an earlier call, skipped', flush=True)
       continue
     left = time_limit_s - (time.time() - start)
-    if started and left < min_start_s:
-      print(f'{name}: not started, {left:.0f} s of the time limit left (min_start_s={min_start_s:g}); '
-            'the same command continues it', flush=True)
+    if started and (left < min_start_s or (fit_runs and left < whole_run_s)):
+      print(f'{name}: not started, {left:.0f} s of the time limit left (min_start_s={min_start_s:g}'
+            + (f', a whole run of this call took {whole_run_s:.0f} s' if fit_runs else '')
+            + '); the same command continues it', flush=True)
       return
     started += 1
+    from_start, run_start = not os.path.exists(workdir), time.time()
     try:
       train.train_and_evaluate(config, workdir, resume=True, time_limit_s=left, update_s=update_s)
     except train.DivergenceError as e:
@@ -168,6 +175,8 @@ def run(configs, out: str, workroot: str, time_limit_s: float, min_start_s: floa
         json.dump(dict(dataclasses.asdict(config), device=_device_kind()), f, indent=1)
     if not (finished(workdir, chunks) or os.path.exists(diverged)):  # stopped at the time limit
       return
+    if from_start:
+      whole_run_s = max(whole_run_s, time.time() - run_start)
 
 
 def configs_from_flags(overrides: dict):
@@ -304,7 +313,7 @@ def main(argv):
       import jax
       jax.config.update('jax_compilation_cache_dir', os.path.join(_WORKROOT.value, 'jax_cache'))
     run(configs, _OUT.value, _WORKROOT.value, _TIME_LIMIT.value, _MIN_START.value,
-        None if _UPDATE_MS.value is None else _UPDATE_MS.value / 1e3)
+        None if _UPDATE_MS.value is None else _UPDATE_MS.value / 1e3, _FIT_RUNS.value)
   else:
     if not _SRC.value or not os.path.isdir(_SRC.value):
       sys.exit(f'error: invalid src={_SRC.value!r}: allowed a folder of fetched outputs')

@@ -3,6 +3,7 @@ import csv
 import json
 import os
 import sys
+import types
 
 import pytest
 
@@ -135,6 +136,31 @@ def test_a_later_seed_is_not_started_without_min_start_s_left(tmp_path, monkeypa
             min_start_s=100, update_s=None)
   assert [c[0] for c in fake.calls] == ['cartpole-swingup__ccem__s0-0']  # the first run always starts
   assert 'cartpole-swingup__ccem__s1-1: not started' in capsys.readouterr().out
+
+
+@pytest.mark.parametrize('fit_runs', [False, True])
+def test_fit_runs_starts_no_run_with_less_time_left_than_a_whole_run_took(tmp_path, monkeypatch, capsys,
+                                                                          fit_runs):
+  # A fake clock: each period of a run takes 100 s, so a whole 3-period run 300 s. With 700 s, seeds 0 and 1
+  # finish at 600 s; seed 2 (100 s left, = min_start_s) would start and be cut after a period, unless fit_runs.
+  from ccem_jax import train
+  fake, clock = _FakeTraining(periods=3), [0.0]
+  def timed_train(config, workdir, **kwargs):
+    before = fake.done.get(workdir, 0)
+    fake.train(config, workdir, **kwargs)
+    clock[0] += 100.0 * (fake.done[workdir] - before)
+  monkeypatch.setattr(train, 'train_and_evaluate', timed_train)
+  monkeypatch.setattr(paper, 'finished', fake.finished)
+  monkeypatch.setattr(paper, 'time', types.SimpleNamespace(time=lambda: clock[0]))
+  paper.run(_split_configs([0, 1, 2]), str(tmp_path / 'out'), str(tmp_path / 'runs'), time_limit_s=700,
+            min_start_s=100, update_s=None, fit_runs=fit_runs)
+  started = [c[0][-4:] for c in fake.calls]
+  if fit_runs:
+    assert started == ['s0-0', 's1-1']
+    assert 'cartpole-swingup__ccem__s2-2: not started, 100 s of the time limit left (min_start_s=100, a whole ' \
+           'run of this call took 300 s)' in capsys.readouterr().out
+  else:
+    assert started == ['s0-0', 's1-1', 's2-2']
 
 
 def test_queue_lists_the_planned_seeds_not_yet_stored_in_plan_order(tmp_path):
