@@ -12,10 +12,11 @@
 # Files land directly in $OUT (3 per run + q0.txt + the compilation cache <= 8 files for two runs). A background
 # loop copies each run's eval.csv / metrics.jsonl every 10 s, so a kill by the tool still brings rows back.
 # TASKS: the queue's --queue_tasks (comma-separated; default every task), e.g. TASKS=cartpole-swingup.
+# VARIANTS: its --queue_variants (comma-separated; default every variant), e.g. VARIANTS=tdmpc.
 # FIT=1: paper.py --fit_runs, for a last call: no further run starts with less time left than the longest
 # whole run of this call took (session 50's last call started one it cut at 90k: BUILD_NOTES "GPU, session 50").
 HARD=${HARD:-460}; LIMIT=${LIMIT:-420}; MIN_START=${MIN_START:-150}; WORKERS=${WORKERS:-1}; RUN=${RUN:-}
-TASKS=${TASKS:-}; FIT=${FIT:-0}
+TASKS=${TASKS:-}; VARIANTS=${VARIANTS:-}; FIT=${FIT:-0}
 if [ "$FIT" != 0 ] && [ "$FIT" != 1 ]; then echo "invalid FIT=$FIT: allowed 0 or 1" >&2; exit 2; fi
 FIT_FLAG=$([ "$FIT" = 1 ] && echo --fit_runs || echo --nofit_runs)
 if [ -n "$RUN" ] && [ "$WORKERS" != 1 ]; then echo "invalid WORKERS=$WORKERS with RUN: allowed 1" >&2; exit 2; fi
@@ -36,7 +37,7 @@ date -u >> $OUT/q0.txt
 # logs go to /tmp and are appended to q0.txt at the end (3 files per run: two runs + q0.txt + the cache = 8).
 for ((w = 0; w < WORKERS; w++)); do
   if [ -n "$RUN" ]; then MODE="run $RUN --split_seeds --set=physics=host"
-  else MODE="queue --workers=$WORKERS --worker=$w --queue_tasks=$TASKS"; fi
+  else MODE="queue --workers=$WORKERS --worker=$w --queue_tasks=$TASKS --queue_variants=$VARIANTS"; fi
   ( timeout $HARD python3 experiments/paper.py $MODE --out=$OUT --update_ms=20 \
       --time_limit_s=$LIMIT --min_start_s=$MIN_START $FIT_FLAG > /tmp/queue_w$w.txt 2>&1
     echo "worker $w rc=$? at $(date -u)" >> /tmp/queue_w$w.txt ) &

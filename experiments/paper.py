@@ -9,7 +9,8 @@ Or let the repo say what is next: `paper.py queue --out=$OUT --update_ms=20` tra
 another, every run of PLAN (Table 2, the ablations, one dm_control run; 5 seeds each) whose seed is not yet
 stored under results/, until the time limit, with physics=host unless --set says otherwise; the same command
 on the warm machine goes on. `--queue_tasks=cartpole-swingup` keeps it to one task's runs (a cartpole run fits
-one device command; a cheetah-run one needs two chained calls, which a machine taken back mid-call loses).
+one device command; a cheetah-run CCEM one needs two chained calls, which a machine taken back mid-call
+loses); `--queue_variants=tdmpc` to one variant's.
 `--workers=2 --worker=0|1` splits the queue between two processes sharing one GPU (each takes 0.9/workers
 of its memory unless XLA_PYTHON_CLIENT_MEM_FRACTION is set).
 Back here, store the small CSV/JSONL files in the repo:
@@ -80,6 +81,10 @@ _FIT_RUNS = flags.DEFINE_bool('fit_runs', False, 'With --split_seeds and in queu
 _QUEUE_TASKS = flags.DEFINE_list('queue_tasks', [], 'queue: train only the queued runs of these tasks (in plan '
                                   'order), e.g. cartpole-swingup, whose 1-seed runs fit one device command; '
                                   'empty: every task.')
+_QUEUE_VARIANTS = flags.DEFINE_list('queue_variants', [], 'queue: train only the queued runs of these variants '
+                                     '(in plan order), e.g. tdmpc, whose cartpole runs were the shortest '
+                                     '(209-242 s against CCEM\'s 292-331 s, H100s and H200s); empty: every '
+                                     'variant.')
 _WORKROOT = flags.DEFINE_string('workroot', '/tmp', 'Run folders live here (<workroot>/<run name>).')
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -218,25 +223,29 @@ def seeds_done(results: str, task: str, variant: str, backend: str, env_steps: i
 
 
 def queue(results: str, env_steps: int, plan=PLAN, num_seeds: int = PLAN_SEEDS, label: str = '',
-          tasks=()):
+          tasks=(), variants=()):
   """(task, variant, backend, seed) of every planned 1-seed run not yet stored in `results`, in plan order;
-  only those of `tasks` unless it is empty."""
+  only those of `tasks` and of `variants`, each unless it is empty."""
   for task in tasks:
     if task not in config_lib.TASKS:
       raise ValueError(f'invalid queue_tasks entry {task!r}: allowed {", ".join(config_lib.TASKS)}')
+  for variant in variants:
+    if variant not in config_lib.VARIANTS:
+      raise ValueError(f'invalid queue_variants entry {variant!r}: allowed {", ".join(config_lib.VARIANTS)}')
   return [(task, variant, backend, seed) for task, variant, backend in plan
-          if not tasks or task in tasks
+          if (not tasks or task in tasks) and (not variants or variant in variants)
           for seed in range(num_seeds)
           if seed not in seeds_done(results, task, variant, backend, env_steps, label)]
 
 
 def queue_configs(overrides: dict, env_steps: int, results: str = os.path.join(ROOT, 'results'),
-                  label: str = '', worker: int = 0, workers: int = 1, tasks=()):
-  """(config, run name) of each queued run (of `tasks` only, unless empty), or of every `workers`-th from
-  `worker` on (for processes sharing one GPU); `overrides` (--set) apply to the mjx runs."""
+                  label: str = '', worker: int = 0, workers: int = 1, tasks=(), variants=()):
+  """(config, run name) of each queued run (of `tasks` and `variants` only, each unless empty), or of every
+  `workers`-th from `worker` on (for processes sharing one GPU); `overrides` (--set) apply to the mjx runs."""
   configs = []
   overrides = {'physics': QUEUE_PHYSICS, **overrides}
-  for task, variant, backend, seed in queue(results, env_steps, label=label, tasks=tasks)[worker::workers]:
+  todo = queue(results, env_steps, label=label, tasks=tasks, variants=variants)
+  for task, variant, backend, seed in todo[worker::workers]:
     extra = overrides if backend == 'mjx' else {k: v for k, v in overrides.items() if k != 'physics'}
     config = config_lib.Config.from_variant(variant, task=task, backend=backend, num_seeds=1, seed=seed,
                                             env_steps=env_steps, **extra)
@@ -299,7 +308,8 @@ def main(argv):
         if not 0 <= _WORKER.value < _WORKERS.value:
           raise ValueError(f'invalid worker={_WORKER.value}: allowed 0 .. workers - 1 = {_WORKERS.value - 1}')
         configs = queue_configs(overrides, _ENV_STEPS.value, label=_LABEL.value, worker=_WORKER.value,
-                                workers=_WORKERS.value, tasks=_QUEUE_TASKS.value)
+                                workers=_WORKERS.value, tasks=_QUEUE_TASKS.value,
+                                variants=_QUEUE_VARIANTS.value)
     except ValueError as e:
       sys.exit(f'error: {e}')
     print(f'{len(configs)} run(s) to go: {", ".join(name for _, name in configs[:6])}'

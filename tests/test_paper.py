@@ -176,7 +176,7 @@ def test_queue_lists_the_planned_seeds_not_yet_stored_in_plan_order(tmp_path):
       ('cartpole-swingup', 'ccem', 'dmc', s) for s in range(3)]
 
 
-def test_queue_tasks_keeps_the_queue_to_those_tasks_in_plan_order(tmp_path):
+def test_queue_tasks_and_variants_keep_the_queue_to_those_in_plan_order(tmp_path):
   plan = [('cheetah-run', 'ccem', 'mjx'), ('cartpole-swingup', 'tdmpc', 'mjx'),
           ('cheetah-run', 'tdmpc', 'mjx'), ('cartpole-swingup', 'ccem', 'dmc')]
   todo = paper.queue(str(tmp_path), 100_000, plan=plan, num_seeds=2, tasks=['cartpole-swingup'])
@@ -186,6 +186,12 @@ def test_queue_tasks_keeps_the_queue_to_those_tasks_in_plan_order(tmp_path):
   with pytest.raises(ValueError,
                      match="invalid queue_tasks entry 'cartpole': allowed finger-spin, cartpole-swingup, "):
     paper.queue(str(tmp_path), 100_000, plan=plan, tasks=['cartpole'])
+  todo = paper.queue(str(tmp_path), 100_000, plan=plan, num_seeds=1, variants=['tdmpc'])
+  assert todo == [('cartpole-swingup', 'tdmpc', 'mjx', 0), ('cheetah-run', 'tdmpc', 'mjx', 0)]
+  assert paper.queue(str(tmp_path), 100_000, plan=plan, num_seeds=1, tasks=['cheetah-run'],
+                     variants=['tdmpc']) == [('cheetah-run', 'tdmpc', 'mjx', 0)]
+  with pytest.raises(ValueError, match="invalid queue_variants entry 'td-mpc': allowed ccem, "):
+    paper.queue(str(tmp_path), 100_000, plan=plan, variants=['td-mpc'])
 
 
 def test_queue_configs_are_one_seed_runs_named_as_collect_reads_them(tmp_path):
