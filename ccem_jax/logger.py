@@ -1,15 +1,34 @@
-"""Host-side run outputs: eval.csv, metrics.jsonl and a terminal progress line."""
+"""Host-side run outputs: eval.csv, metrics.jsonl, versions.jsonl and a terminal progress line."""
 from __future__ import annotations
 
 import csv
 import json
 import math
 import os
+import platform
 import sys
 import time
 from typing import Iterable, Mapping, TextIO
 
 EVAL_COLUMNS = ('env_step', 'seed', 'return', 'wall_time')
+# The distributions a run's numbers depend on, recorded per call in versions.jsonl (pip names).
+SOFTWARE = ('jax', 'jaxlib', 'flax', 'optax', 'chex', 'orbax-checkpoint', 'mujoco', 'mujoco-mjx', 'dm-control',
+            'numpy')
+
+
+def software_versions() -> dict[str, str]:
+  """Python's version and each SOFTWARE distribution's, as installed ('not installed' where absent).
+
+  Read from the installed metadata, first match on sys.path (so a PYTHONPATH folder of wheels wins, as it
+  does for imports)."""
+  from importlib import metadata
+  versions = {'python': platform.python_version()}
+  for name in SOFTWARE:
+    try:
+      versions[name] = metadata.version(name)
+    except metadata.PackageNotFoundError:
+      versions[name] = 'not installed'
+  return versions
 
 
 class RunLogger:
@@ -19,6 +38,7 @@ class RunLogger:
     self.workdir = workdir
     self.eval_path = os.path.join(workdir, 'eval.csv')
     self.metrics_path = os.path.join(workdir, 'metrics.jsonl')
+    self.versions_path = os.path.join(workdir, 'versions.jsonl')
     self._stream = stream
     self._start = time.time()
 
@@ -56,6 +76,27 @@ class RunLogger:
     with open(self.metrics_path, 'a') as f:
       for row in rows:
         f.write(json.dumps({k: _jsonable(v) for k, v in row.items()}) + '\n')
+
+  def software(self, env_step: int, versions: Mapping[str, str], *, resume: bool) -> str | None:
+    """Appends one line {env_step, versions} to `<workdir>/versions.jsonl` for a call that trains from
+    `env_step` on (a call that does not resume starts the file anew). Returns a one-line note naming what
+    changed since the previous call's line (a resume under other software or on another device), else
+    None."""
+    previous = None
+    if not resume and os.path.exists(self.versions_path):
+      os.remove(self.versions_path)
+    if os.path.exists(self.versions_path):
+      with open(self.versions_path) as f:
+        rows = [row for line in f if (row := _json_row(line)) is not None]
+      previous = rows[-1]['versions'] if rows else None
+    with open(self.versions_path, 'a') as f:
+      f.write(json.dumps(dict(env_step=env_step, versions=dict(versions))) + '\n')
+    if previous is None:
+      return None
+    changed = [f'{k} {previous.get(k, "not recorded")} -> {v}' for k, v in versions.items()
+               if previous.get(k) != v]
+    return (f'note: resumed at env step {env_step} with other software than the previous call: '
+            + ', '.join(changed)) if changed else None
 
   def progress(self, env_step: int, total: int, steps_per_s: float, message: str = '') -> None:
     """One progress line; redrawn in place on a terminal, one line per call otherwise."""

@@ -560,7 +560,7 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
   """
   call_start = time.time()  # `time_limit_s` counts from here: setup and compilation included
   from ccem_jax.checkpoint import Checkpointer, config_dict  # orbax import is slow; only the driver needs it
-  from ccem_jax.logger import RunLogger
+  from ccem_jax.logger import RunLogger, software_versions
   os.makedirs(workdir, exist_ok=True)
   # JAX's in-memory tracing caches (LRU) change how a program lowers: after much other tracing in a process
   # (measured in the test suite), the same config lowered to other HLO than in a fresh process, missed the
@@ -580,6 +580,13 @@ def train_and_evaluate(config: Config, workdir: str, *, resume: bool = False, vi
     wall_offset = float(meta.get('wall_s', 0.0))
   if resume:  # rows of a period whose checkpoint was not written (also before the first checkpoint)
     logger.truncate_after(chunks_done * config.eval_every)
+  # Which software and device made the rows from here on; a resume under others says so.
+  device = jax.devices()[0]
+  note = logger.software(chunks_done * config.eval_every,
+                         dict(software_versions(), device=f'{device.platform}: {device.device_kind}'),
+                         resume=resume)
+  if note:
+    logger.message(note)
   if config.backend == 'mjx':
     run_chunk, evaluate = trainer.chunk_seeds, trainer.evaluate_seeds
   else:

@@ -27,7 +27,8 @@ the numbers of a 1-seed run with seed i (tests/test_train.py), so `--seed=0 --nu
 one after another: a machine lost mid-call then loses one seed's run, not all of them, and each run fits
 one command more easily. `collect` merges the seeds of such runs into one
 eval.csv (a seed collected again replaces its earlier rows) and keeps each run's metrics and config (with the
-device it ran on) as metrics_s<first>-<last>.jsonl and config_s<first>-<last>.json.
+device it ran on and, per call, the software and device of its versions.jsonl) as metrics_s<first>-<last>.jsonl
+and config_s<first>-<last>.json.
 """
 import csv
 import dataclasses
@@ -122,6 +123,15 @@ def _device_kind() -> str:
   return jax.devices()[0].device_kind
 
 
+def _software(workdir: str) -> list:
+  """The run's versions.jsonl rows (one per call: the env step it trained from, the software and device)."""
+  path = os.path.join(workdir, 'versions.jsonl')
+  if not os.path.exists(path):
+    return []
+  with open(path) as f:
+    return [json.loads(line) for line in f if line.endswith('\n')]
+
+
 def finished(workdir: str, chunks: int) -> bool:
   """Whether the run in `workdir` has checkpointed all its `chunks` evaluation periods."""
   if not os.path.isdir(workdir):
@@ -177,7 +187,8 @@ def run(configs, out: str, workroot: str, time_limit_s: float, min_start_s: floa
       if os.path.exists(diverged):
         shutil.copy(diverged, os.path.join(out, f'{name}__diverged.txt'))
       with open(os.path.join(out, f'{name}__config.json'), 'w') as f:  # how the run was made
-        json.dump(dict(dataclasses.asdict(config), device=_device_kind()), f, indent=1)
+        json.dump(dict(dataclasses.asdict(config), device=_device_kind(), software=_software(workdir)), f,
+                  indent=1)
     if not (finished(workdir, chunks) or os.path.exists(diverged)):  # stopped at the time limit
       return
     if from_start:

@@ -6,7 +6,8 @@ r"""Train TD-MPC + CCEM from the command line.
   python experiments/train.py --num_seeds=5 --planner=tdmpc --nocontrastive # the TD-MPC baseline, 5 seeds
 
 Flags map onto ccem_jax.config.Config; every value is checked before any work starts. Results land in
-<workdir>/eval.csv, <workdir>/metrics.jsonl and <workdir>/checkpoints/.
+<workdir>/eval.csv, <workdir>/metrics.jsonl, <workdir>/versions.jsonl (each call's software and device) and
+<workdir>/checkpoints/.
 """
 import os
 import sys

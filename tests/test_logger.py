@@ -1,8 +1,12 @@
-"""RunLogger's files after a kill: rows past the last checkpoint and half-written last lines are dropped."""
+"""RunLogger's files: after a kill, rows past the last checkpoint and half-written last lines are dropped;
+each call's software versions are recorded, and a resume under others is noted."""
 import csv
+import io
 import json
 
-from ccem_jax.logger import RunLogger
+import jax
+
+from ccem_jax.logger import SOFTWARE, RunLogger, software_versions
 
 
 def _eval(workdir):
@@ -46,3 +50,21 @@ def test_truncate_drops_half_written_last_lines(tmp_path):
   assert _metrics(tmp_path) == [10, 20, 30]
   logger.metrics_rows([dict(env_step=40, seed=0, total=0.25)])  # the next row starts on its own line
   assert _metrics(tmp_path) == [10, 20, 30, 40]
+
+
+def test_software_lines_note_a_resume_under_other_versions(tmp_path):
+  logger = RunLogger(str(tmp_path), stream=io.StringIO())
+  versions = dict(software_versions(), device='cpu: cpu')
+  assert set(versions) == {'python', 'device', *SOFTWARE} and versions['jax'] == jax.__version__
+  assert logger.software(0, versions, resume=False) is None  # a fresh run: nothing to compare with
+  assert logger.software(640, versions, resume=True) is None  # resumed under the same software
+  note = logger.software(960, dict(versions, mujoco='0.0.1'), resume=True)
+  assert note == (f'note: resumed at env step 960 with other software than the previous call: '
+                  f'mujoco {versions["mujoco"]} -> 0.0.1')
+  with open(tmp_path / 'versions.jsonl') as f:
+    rows = [json.loads(line) for line in f]
+  assert [r['env_step'] for r in rows] == [0, 640, 960] and rows[2]['versions']['mujoco'] == '0.0.1'
+  # A run started anew in the same folder keeps no line of the old one.
+  assert logger.software(0, versions, resume=False) is None
+  with open(tmp_path / 'versions.jsonl') as f:
+    assert [json.loads(line)['env_step'] for line in f] == [0]

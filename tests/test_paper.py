@@ -259,3 +259,13 @@ def test_a_diverged_run_is_reported_and_skipped_and_the_queue_goes_on(tmp_path, 
   assert [c[0] for c in fake.calls] == ['cartpole-swingup__ccem__s1-1']  # seed 1 still ran
   monkeypatch.setattr(train, 'train_and_evaluate', lambda *a, **k: pytest.fail('retrained'))
   paper.run(_split_configs([0, 1]), out, root, time_limit_s=500, min_start_s=100, update_s=None)
+
+
+def test_config_json_carries_each_calls_software_but_not_a_half_written_line(tmp_path):
+  with open(tmp_path / 'versions.jsonl', 'w') as f:
+    f.write(json.dumps(dict(env_step=0, versions=dict(jax='0.10.2'))) + '\n')
+    f.write(json.dumps(dict(env_step=320, versions=dict(jax='0.11.2'))) + '\n')
+    f.write('{"env_step": 640, "vers')  # a kill mid-write
+  assert paper._software(str(tmp_path)) == [dict(env_step=0, versions=dict(jax='0.10.2')),
+                                            dict(env_step=320, versions=dict(jax='0.11.2'))]
+  assert paper._software(str(tmp_path / 'no_run')) == []

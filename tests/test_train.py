@@ -161,6 +161,10 @@ def test_time_limit_stops_at_a_checkpoint_and_resume_finishes_the_same_run(tmp_p
   with open(tmp_path / 'eval.csv', newline='') as f:  # wall time counts on across the resume
     walls = [float(r['wall_time']) for r in csv.DictReader(f)]
   assert walls[1] > walls[0] > 0
+  with open(tmp_path / 'versions.jsonl') as f:  # one line per call: where it started, what it ran on
+    calls = [json.loads(line) for line in f]
+  assert [c['env_step'] for c in calls] == [0, 320] and calls[0]['versions'] == calls[1]['versions']
+  assert calls[0]['versions']['jax'] == jax.__version__ and calls[0]['versions']['device'].startswith('cpu')
 
 
 def test_chunk_updates_follows_the_seed_phase_schedule():
