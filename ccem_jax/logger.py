@@ -17,18 +17,35 @@ SOFTWARE = ('jax', 'jaxlib', 'flax', 'optax', 'chex', 'orbax-checkpoint', 'mujoc
 
 
 def software_versions() -> dict[str, str]:
-  """Python's version and each SOFTWARE distribution's, as installed ('not installed' where absent).
-
-  Read from the installed metadata, first match on sys.path (so a PYTHONPATH folder of wheels wins, as it
-  does for imports)."""
+  """Python's version, the CPU and each SOFTWARE distribution's version, as installed ('not installed' where
+  absent). Read from the installed metadata, first match on sys.path (so a PYTHONPATH folder of wheels wins,
+  as it does for imports). The CPU is there because XLA compiles for the host's vector ISA, which moves CPU
+  runs' numbers (BUILD_NOTES.md "Session 29: a new machine is a new draw of every seed")."""
   from importlib import metadata
-  versions = {'python': platform.python_version()}
+  versions = {'python': platform.python_version(), 'cpu': _cpu()}
   for name in SOFTWARE:
     try:
       versions[name] = metadata.version(name)
     except metadata.PackageNotFoundError:
       versions[name] = 'not installed'
   return versions
+
+
+def _cpu() -> str:
+  """'<model name>, <n> cores, <widest of avx512f/avx2/avx>' from /proc/cpuinfo (Linux), else what the
+  platform module says."""
+  model, flags = platform.processor() or platform.machine(), set()
+  if os.path.exists('/proc/cpuinfo'):
+    with open('/proc/cpuinfo') as f:
+      for line in f:
+        key, _, value = line.partition(':')
+        if key.strip() == 'model name':
+          model = value.strip()
+        elif key.strip() == 'flags':
+          flags = set(value.split())
+          break
+  isa = next((f for f in ('avx512f', 'avx2', 'avx') if f in flags), 'no avx')
+  return f'{model}, {os.cpu_count()} cores, {isa}'
 
 
 class RunLogger:

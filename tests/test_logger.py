@@ -55,7 +55,7 @@ def test_truncate_drops_half_written_last_lines(tmp_path):
 def test_software_lines_note_a_resume_under_other_versions(tmp_path):
   logger = RunLogger(str(tmp_path), stream=io.StringIO())
   versions = dict(software_versions(), device='cpu: cpu')
-  assert set(versions) == {'python', 'device', *SOFTWARE} and versions['jax'] == jax.__version__
+  assert set(versions) == {'python', 'cpu', 'device', *SOFTWARE} and versions['jax'] == jax.__version__
   assert logger.software(0, versions, resume=False) is None  # a fresh run: nothing to compare with
   assert logger.software(640, versions, resume=True) is None  # resumed under the same software
   note = logger.software(960, dict(versions, mujoco='0.0.1'), resume=True)
