@@ -9,7 +9,7 @@ the networks of the checkpoint and changes only the action selection: the run's 
 of ccem_jax.planner.SCORES over the same networks ('values' scores as 'ccem' does, so it is left out), and
 the policy prior pi(z) with no planning ('policy'). If another score lifts the return, the stall is in the
 score; if none does, it is in the learned model, value or policy. Every evaluation uses the same episode
-keys (`--seed`, default the run's own evaluation key of its last period), the checkpoint's agent step
+keys (`--episode_seed`, default the run's own evaluation key of its last period), the checkpoint's agent step
 (horizon and std schedules) and the eval planner (no exploration noise), as ccem_jax.train's evaluation
 does: with both defaults, "own" repeats the run's last eval.csv row (tests/test_planner_swap_probe.py).
 MJX backend only. Nothing here is used by the library. Result: BUILD_NOTES.md ("finger-spin from states,
@@ -34,10 +34,10 @@ _CHOICES = ('own', 'ccem', 'tdmpc', 'rewards', 'policy')
 _ACTIONS = flags.DEFINE_list('actions', list(_CHOICES), f'Action selections to evaluate, of {_CHOICES}; '
                              '"own" is the run\'s own planner.')
 _EPISODES = flags.DEFINE_integer('episodes', None, 'Evaluation episodes per action selection; default the '
-                                 'run\'s eval_episodes, which with --seed unset repeats its last eval.csv row '
-                                 'under "own".')
-_SEED = flags.DEFINE_integer('seed', None, 'Seed of the episode keys (the same for every selection); default '
-                             'the run\'s own evaluation key of its last period.')
+                                 'run\'s eval_episodes, which with --episode_seed unset repeats its last '
+                                 'eval.csv row under "own".')
+_SEED = flags.DEFINE_integer('episode_seed', None, 'Seed of the episode keys (the same for every '
+                             'selection); default the run\'s own evaluation key of its last period.')
 
 
 def config_from_meta(saved: dict) -> Config:
