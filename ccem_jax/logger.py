@@ -99,13 +99,10 @@ class RunLogger:
     `env_step` on (a call that does not resume starts the file anew). Returns a one-line note naming what
     changed since the previous call's line (a resume under other software or on another device), else
     None."""
-    previous = None
     if not resume and os.path.exists(self.versions_path):
       os.remove(self.versions_path)
-    if os.path.exists(self.versions_path):
-      with open(self.versions_path) as f:
-        rows = [row for line in f if (row := _json_row(line)) is not None]
-      previous = rows[-1]['versions'] if rows else None
+    rows = read_versions(self.workdir)
+    previous = rows[-1]['versions'] if rows else None
     with open(self.versions_path, 'a') as f:
       f.write(json.dumps(dict(env_step=env_step, versions=dict(versions))) + '\n')
     if previous is None:
@@ -133,6 +130,16 @@ class RunLogger:
     """One line of text on its own line."""
     self._stream.write(('\n' if self._stream.isatty() else '') + text + '\n')
     self._stream.flush()
+
+
+def read_versions(workdir: str) -> list[dict]:
+  """The rows of `<workdir>/versions.jsonl` (one per call: the env step it trained from, its software and
+  device), without a half-written last line; [] when there is none."""
+  path = os.path.join(workdir, 'versions.jsonl')
+  if not os.path.exists(path):
+    return []
+  with open(path) as f:
+    return [row for line in f if (row := _json_row(line)) is not None]
 
 
 def _complete_eval_row(row: Mapping) -> bool:

@@ -125,11 +125,8 @@ def _device_kind() -> str:
 
 def _software(workdir: str) -> list:
   """The run's versions.jsonl rows (one per call: the env step it trained from, the software and device)."""
-  path = os.path.join(workdir, 'versions.jsonl')
-  if not os.path.exists(path):
-    return []
-  with open(path) as f:
-    return [json.loads(line) for line in f if line.endswith('\n')]
+  from ccem_jax.logger import read_versions
+  return read_versions(workdir)
 
 
 def finished(workdir: str, chunks: int) -> bool:
