@@ -55,7 +55,7 @@ class RunLogger:
     self.workdir = workdir
     self.eval_path = os.path.join(workdir, 'eval.csv')
     self.metrics_path = os.path.join(workdir, 'metrics.jsonl')
-    self.versions_path = os.path.join(workdir, 'versions.jsonl')
+    self.versions_path = versions_path(workdir)
     self._stream = stream
     self._start = time.time()
 
@@ -132,10 +132,15 @@ class RunLogger:
     self._stream.flush()
 
 
+def versions_path(workdir: str) -> str:
+  """Where a run's versions.jsonl lives."""
+  return os.path.join(workdir, 'versions.jsonl')
+
+
 def read_versions(workdir: str) -> list[dict]:
   """The rows of `<workdir>/versions.jsonl` (one per call: the env step it trained from, its software and
   device), without a half-written last line; [] when there is none."""
-  path = os.path.join(workdir, 'versions.jsonl')
+  path = versions_path(workdir)
   if not os.path.exists(path):
     return []
   with open(path) as f:

@@ -36,7 +36,7 @@ _ACTIONS = flags.DEFINE_list('actions', list(_CHOICES), f'Action selections to e
 _EPISODES = flags.DEFINE_integer('episodes', None, 'Evaluation episodes per action selection; default the '
                                  'run\'s eval_episodes, which with --episode_seed unset repeats its last '
                                  'eval.csv row under "own".')
-_SEED = flags.DEFINE_integer('episode_seed', None, 'Seed of the episode keys (the same for every '
+_EPISODE_SEED = flags.DEFINE_integer('episode_seed', None, 'Seed of the episode keys (the same for every '
                              'selection); default the run\'s own evaluation key of its last period.')
 
 
@@ -108,8 +108,8 @@ def main(argv):
     trainer, params, agent_step, key = restore(workdir)
     if trainer.config.backend != 'mjx':
       raise app.UsageError(f'invalid backend={trainer.config.backend!r} of {workdir}: allowed mjx')
-    if _SEED.value is not None:
-      key = jax.random.PRNGKey(_SEED.value)
+    if _EPISODE_SEED.value is not None:
+      key = jax.random.PRNGKey(_EPISODE_SEED.value)
     episodes = trainer.config.eval_episodes if _EPISODES.value is None else _EPISODES.value
     cells = []
     for choice in _ACTIONS.value:
