@@ -37,7 +37,7 @@ _EPISODES = flags.DEFINE_integer('episodes', None, 'Evaluation episodes per acti
                                  'run\'s eval_episodes, which with --episode_seed unset repeats its last '
                                  'eval.csv row under "own".')
 _EPISODE_SEED = flags.DEFINE_integer('episode_seed', None, 'Seed of the episode keys (the same for every '
-                             'selection); default the run\'s own evaluation key of its last period.')
+                                     'selection); default the run\'s own evaluation key of its last period.')
 
 
 def config_from_meta(saved: dict) -> Config:
