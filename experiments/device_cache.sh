@@ -8,10 +8,9 @@
 # /tmp/jax_cache (BUILD_NOTES.md "GPU, session 49"). Each logs one line to the file named by its argument.
 CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1 | tr -c 'A-Za-z0-9\n' '_')
 export JAX_COMPILATION_CACHE_DIR=${JAX_COMPILATION_CACHE_DIR:-/tmp/jax_cache}
-# Whether a carried entry is ever hit on a fresh machine: cache_save counts the programs written this call (each
-# a miss), and JAX_DEBUG_LOG_MODULES logs every key's parts (backend version, flags, compile options...) and each
-# miss, so two machines' logs show which part differs (BUILD_NOTES.md "GPU, session 56").
-export JAX_DEBUG_LOG_MODULES=${JAX_DEBUG_LOG_MODULES-jax._src.cache_key,jax._src.compiler}
+# Whether a carried entry is ever hit on a fresh machine: cache_load logs the card's driver and cache_save counts
+# the programs written this call, each a miss (BUILD_NOTES.md "GPU, session 56"; device_queue.sh also logs every
+# key's parts).
 cache_load() {  # cache_load LOG
   mkdir -p $JAX_COMPILATION_CACHE_DIR; touch /tmp/cache_load_mark
   echo "cache: card, driver: $(nvidia-smi --query-gpu=name,driver_version --format=csv,noheader | head -1)" >> $1

@@ -20,6 +20,9 @@ TASKS=${TASKS:-}; VARIANTS=${VARIANTS:-}; FIT=${FIT:-0}
 if [ "$FIT" != 0 ] && [ "$FIT" != 1 ]; then echo "invalid FIT=$FIT: allowed 0 or 1" >&2; exit 2; fi
 FIT_FLAG=$([ "$FIT" = 1 ] && echo --fit_runs || echo --nofit_runs)
 if [ -n "$RUN" ] && [ "$WORKERS" != 1 ]; then echo "invalid WORKERS=$WORKERS with RUN: allowed 1" >&2; exit 2; fi
+# Every compile's cache-key parts (backend version, flags, compile options...) and each miss, in q0.txt, so two
+# machines' logs show which part kept a carried entry from being hit (BUILD_NOTES.md "GPU, session 56").
+export JAX_DEBUG_LOG_MODULES=${JAX_DEBUG_LOG_MODULES-jax._src.cache_key,jax._src.compiler}
 touch /tmp/queue_call_start  # runs finished before this call are not copied again (8 files per command)
 nvidia-smi -L > $OUT/q0.txt 2>&1
 # The compilation cache of an earlier machine with this card, if this one has none yet (carry .jax_cache).
