@@ -71,3 +71,13 @@ def test_mean_from_averages_the_evaluations_from_a_step_on():
   assert walker_states_table.mean_from(evals, 80_000, 85_000) == pytest.approx(150.0)
   with pytest.raises(ValueError, match='mean_from=81000 with mean_to=84000'):
     walker_states_table.mean_from(evals, 81_000, 84_000)
+
+
+def test_fisher_exact_matches_hand_computed_cases():
+  # 0 of 5 against 2 of 5: the tables with 2 successes in all have 0, 1, 2 in the first row with probabilities
+  # 10 / 45, 25 / 45, 10 / 45; those no more likely than the observed one sum to 20 / 45.
+  assert walker_states_table.fisher_exact(0, 5, 2, 5) == pytest.approx(20 / 45)
+  assert walker_states_table.fisher_exact(2, 5, 0, 5) == pytest.approx(20 / 45)
+  assert walker_states_table.fisher_exact(5, 5, 0, 5) == pytest.approx(2 / 252)  # 2 / C(10, 5)
+  assert walker_states_table.fisher_exact(2, 7, 2, 7) == pytest.approx(1.0)
+  assert walker_states_table.fisher_exact(0, 5, 4, 10) == pytest.approx(0.2307692, rel=1e-6)  # scipy.stats

@@ -14,12 +14,15 @@ of such file pairs, e.g. results/bench/cheetah_states_2026-12-20 (cheetah-run, s
 that step on (reacher-easy's measure, written down before the runs of
 results/bench/reacher_states_confirm_2026-12-20). `--run_steps=20000` reads 20k-env-step runs
 (`<variant>_s<seed>_20k_*`, results/bench/ball_in_cup_states_early_2026-12-22). `--mean_to=20000` ends the
-mean's span there; `--dir` takes several folders (a task's seeds stored over two sessions). Nothing here is
-used by the library.
+mean's span there; `--dir` takes several folders (a task's seeds stored over two sessions). `--below=500` counts
+per variant the seeds whose return at `--run_steps` is below 500, with Fisher's exact test against `--reference`
+(the stall count of results/bench/finger_states_stall_16_2026-12-24); `--min_seed=10` keeps seeds 10 and up.
+Nothing here is used by the library.
 """
 import csv
 import glob
 import json
+import math
 import os
 import re
 
@@ -55,6 +58,20 @@ _MEAN_FROM = flags.DEFINE_integer('mean_from', None, 'Also tabulate each seed\'s
                                   'evaluations at this env step and later.')
 _MEAN_TO = flags.DEFINE_integer('mean_to', None, 'With --mean_from: only the evaluations up to this env step '
                                 '(included).')
+_BELOW = flags.DEFINE_float('below', None, 'Also count per variant the seeds whose return at --run_steps is '
+                            'below this, with Fisher\'s exact test against --reference.')
+_MIN_SEED = flags.DEFINE_integer('min_seed', None, 'Keep only the seeds from this one up.')
+
+
+def fisher_exact(a, n, b, m):
+  """Two-sided p of Fisher's exact test for a of n against b of m: the hypergeometric probability of every
+  table with the same margins that is no more likely than the observed one."""
+  k, total = a + b, n + m
+  def prob(x):
+    return math.comb(n, x) * math.comb(m, k - x) / math.comb(total, k)
+  observed = prob(a)
+  return min(1.0, sum(prob(x) for x in range(max(0, k - m), min(n, k) + 1)
+                      if prob(x) <= observed * (1 + 1e-9)))
 
 
 def welch(x, y):
@@ -119,6 +136,9 @@ def main(argv):
     returns, metrics = load(_DIR.value, _RUN_STEPS.value)
   except ValueError as e:
     raise app.UsageError(str(e)) from None
+  if _MIN_SEED.value is not None:
+    returns = {v: {s: e for s, e in seeds.items() if s >= _MIN_SEED.value} for v, seeds in returns.items()}
+    returns = {v: seeds for v, seeds in returns.items() if seeds}
   missing = [v for v in VARIANTS if v not in returns]
   if _REFERENCE.value in missing:
     raise app.UsageError(f'no {_RUN_STEPS.value // 1000}k runs of the reference {_REFERENCE.value!r} in {_DIR.value}')
@@ -144,6 +164,16 @@ def main(argv):
       test = '' if variant == _REFERENCE.value else 'Welch t %.2f, p %.3f, df %.1f' % welch(x, ref)
       print(f'  {variant:10s} {len(x)} seeds  {np.mean(x):4.0f} +- {np.std(x, ddof=1):3.0f}  {test:31s} '
             f'[{cells}]  {flags_}')
+  if _BELOW.value is not None:
+    print(f'\nseeds below {_BELOW.value:g} at {_RUN_STEPS.value // 1000}k (reference {_REFERENCE.value})')
+    def count(variant):
+      x = [e[_RUN_STEPS.value] for e in returns[variant].values()]
+      return sum(v < _BELOW.value for v in x), len(x)
+    ref = count(_REFERENCE.value)
+    for variant in [v for v in VARIANTS if v in returns] + sorted(set(returns) - set(VARIANTS)):
+      a, n = count(variant)
+      test = '' if variant == _REFERENCE.value else f'Fisher p {fisher_exact(a, n, *ref):.3f}'
+      print(f'  {variant:10s} {a} of {n}  {test}')
   if _ROWS.value:
     print()
     for (variant, seed), rows in sorted(metrics.items()):
