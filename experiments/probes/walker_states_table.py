@@ -69,9 +69,8 @@ def fisher_exact(a, n, b, m):
   k, total = a + b, n + m
   def prob(x):
     return math.comb(n, x) * math.comb(m, k - x) / math.comb(total, k)
-  observed = prob(a)
-  return min(1.0, sum(prob(x) for x in range(max(0, k - m), min(n, k) + 1)
-                      if prob(x) <= observed * (1 + 1e-9)))
+  probs = [prob(x) for x in range(max(0, k - m), min(n, k) + 1)]
+  return min(1.0, sum(q for q in probs if q <= prob(a) * (1 + 1e-9)))
 
 
 def welch(x, y):
@@ -142,6 +141,8 @@ def main(argv):
   missing = [v for v in VARIANTS if v not in returns]
   if _REFERENCE.value in missing:
     raise app.UsageError(f'no {_RUN_STEPS.value // 1000}k runs of the reference {_REFERENCE.value!r} in {_DIR.value}')
+  # VARIANTS' order, then any variant not listed there.
+  variants = [v for v in VARIANTS if v in returns] + sorted(set(returns) - set(VARIANTS))
   tables = [(f'{step // 1000}k env steps', lambda e, step=step: e[step]) for step in map(int, _STEPS.value)]
   if _MEAN_FROM.value is not None:
     try:  # every run has an evaluation at or after the step, before anything is printed
@@ -156,7 +157,7 @@ def main(argv):
   for title, measure in tables:
     print(f'\n{title} (reference {_REFERENCE.value})')
     ref = [measure(e) for e in returns[_REFERENCE.value].values()]
-    for variant in [v for v in VARIANTS if v in returns] + sorted(set(returns) - set(VARIANTS)):
+    for variant in variants:
       flags_ = VARIANTS.get(variant, '(flags not listed in VARIANTS)')
       seeds = dict(sorted(returns[variant].items()))  # by seed number, not by file name
       x = [measure(e) for e in seeds.values()]
@@ -170,7 +171,7 @@ def main(argv):
       x = [e[_RUN_STEPS.value] for e in returns[variant].values()]
       return sum(v < _BELOW.value for v in x), len(x)
     ref = count(_REFERENCE.value)
-    for variant in [v for v in VARIANTS if v in returns] + sorted(set(returns) - set(VARIANTS)):
+    for variant in variants:
       a, n = count(variant)
       test = '' if variant == _REFERENCE.value else f'Fisher p {fisher_exact(a, n, *ref):.3f}'
       print(f'  {variant:10s} {a} of {n}  {test}')
