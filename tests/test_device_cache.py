@@ -27,7 +27,7 @@ def test_cache_save_drops_least_recently_used(tmp_path):
   # f0, the oldest, was hit this call: it counts as used now and is kept; f1 and f2 are dropped.
   log.write_text("I1225 compiler.py:166] Persistent compilation cache hit for 'jit_f0' with key "
                  f"'{names[0]}'\n")
-  script = (f'source experiments/device_cache.sh; touch -d @1000250 /tmp/cache_load_mark; '
+  script = ('source experiments/device_cache.sh; touch -d @1000250 /tmp/cache_load_mark; '
             f'cache_save {log}')
   env = dict(os.environ, PATH=f'{bin_dir}:{os.environ["PATH"]}', JAX_COMPILATION_CACHE_DIR=str(cache),
              OUT=str(out), CACHE_MAX_BYTES='100000')
