@@ -69,8 +69,9 @@ def fisher_exact(a, n, b, m):
   k, total = a + b, n + m
   def prob(x):
     return math.comb(n, x) * math.comb(m, k - x) / math.comb(total, k)
+  observed = prob(a)
   probs = [prob(x) for x in range(max(0, k - m), min(n, k) + 1)]
-  return min(1.0, sum(q for q in probs if q <= prob(a) * (1 + 1e-9)))
+  return min(1.0, sum(q for q in probs if q <= observed * (1 + 1e-9)))
 
 
 def welch(x, y):
