@@ -81,3 +81,11 @@ def test_fisher_exact_matches_hand_computed_cases():
   assert walker_states_table.fisher_exact(5, 5, 0, 5) == pytest.approx(2 / 252)  # 2 / C(10, 5)
   assert walker_states_table.fisher_exact(2, 7, 2, 7) == pytest.approx(1.0)
   assert walker_states_table.fisher_exact(0, 5, 4, 10) == pytest.approx(0.2307692, rel=1e-6)  # scipy.stats
+
+
+def test_keep_seeds_bounds_both_ends_and_drops_empty_variants():
+  returns = {'values': {5: 'a', 10: 'b', 16: 'c', 17: 'd'}, 'values_temp': {5: 'e'}, 'tdmpc': {20: 'f'}}
+  assert walker_states_table.keep_seeds(returns) == returns
+  assert walker_states_table.keep_seeds(returns, max_seed=16) == {'values': {5: 'a', 10: 'b', 16: 'c'},
+                                                                  'values_temp': {5: 'e'}}
+  assert walker_states_table.keep_seeds(returns, 10, 16) == {'values': {10: 'b', 16: 'c'}}

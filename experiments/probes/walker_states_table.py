@@ -16,7 +16,8 @@ results/bench/reacher_states_confirm_2026-12-20). `--run_steps=20000` reads 20k-
 (`<variant>_s<seed>_20k_*`, results/bench/ball_in_cup_states_early_2026-12-22). `--mean_to=20000` ends the
 mean's span there; `--dir` takes several folders (a task's seeds stored over two sessions). `--below=500` counts
 per variant the seeds whose return at `--run_steps` is below 500, with Fisher's exact test against `--reference`
-(the stall count of results/bench/finger_states_stall_16_2026-12-24); `--min_seed=10` keeps seeds 10 and up.
+(the stall count of results/bench/finger_states_stall_16_2026-12-24); `--min_seed=10` keeps seeds 10 and up,
+`--max_seed=16` seeds up to 16 (results/bench/finger_states_stall_temp_2026-12-25).
 Nothing here is used by the library.
 """
 import csv
@@ -61,6 +62,7 @@ _MEAN_TO = flags.DEFINE_integer('mean_to', None, 'With --mean_from: only the eva
 _BELOW = flags.DEFINE_float('below', None, 'Also count per variant the seeds whose return at --run_steps is '
                             'below this, with Fisher\'s exact test against --reference.')
 _MIN_SEED = flags.DEFINE_integer('min_seed', None, 'Keep only the seeds from this one up.')
+_MAX_SEED = flags.DEFINE_integer('max_seed', None, 'Keep only the seeds up to this one.')
 
 
 def fisher_exact(a, n, b, m):
@@ -107,6 +109,14 @@ def load(folders, run_steps=100_000):
   return returns, metrics
 
 
+def keep_seeds(returns, min_seed=None, max_seed=None):
+  """`returns` of `load` with only the seeds in [min_seed, max_seed] (None: no bound); empty variants dropped."""
+  lo = -np.inf if min_seed is None else min_seed
+  hi = np.inf if max_seed is None else max_seed
+  kept = {v: {s: e for s, e in seeds.items() if lo <= s <= hi} for v, seeds in returns.items()}
+  return {v: seeds for v, seeds in kept.items() if seeds}
+
+
 def mean_from(evals, start, stop=None):
   """Mean return of the evaluations at env step `start` and later, up to `stop` (included) if given
   (`evals`: {env_step: return, 'wall': s})."""
@@ -136,9 +146,7 @@ def main(argv):
     returns, metrics = load(_DIR.value, _RUN_STEPS.value)
   except ValueError as e:
     raise app.UsageError(str(e)) from None
-  if _MIN_SEED.value is not None:
-    returns = {v: {s: e for s, e in seeds.items() if s >= _MIN_SEED.value} for v, seeds in returns.items()}
-    returns = {v: seeds for v, seeds in returns.items() if seeds}
+  returns = keep_seeds(returns, _MIN_SEED.value, _MAX_SEED.value)
   missing = [v for v in VARIANTS if v not in returns]
   if _REFERENCE.value in missing:
     raise app.UsageError(f'no {_RUN_STEPS.value // 1000}k runs of the reference {_REFERENCE.value!r} in {_DIR.value}')
