@@ -1,6 +1,6 @@
 r"""Probe: Eq. 3's bonus under the paper's choices and under the authors' code's, from stored pixel metrics.
 
-  python experiments/probes/bonus_scale.py [--results=results] [--variant=ccem]
+  python experiments/probes/bonus_scale.py [--results=results] [--icm_variant=ccem]
 
 Why: Eq. 3 as the paper writes it (our defaults) squares the latent error and decays with the environment step;
 the authors' code takes the error's L2 norm and decays with the agent step (BUILD_NOTES.md "Paper vs authors'
@@ -25,7 +25,7 @@ from ccem_jax.config import TASKS
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 _RESULTS = flags.DEFINE_string('results', os.path.join(ROOT, 'results'), 'Folder of results/<task>/<variant>/.')
-_VARIANT = flags.DEFINE_string('variant', 'ccem', 'Variant folder to read (one that runs the ICM).')
+_VARIANT = flags.DEFINE_string('icm_variant', 'ccem', 'Variant folder to read (one that runs the ICM).')
 
 
 def bonus_scale(row: dict, task: str, decay: float = 1e-5) -> tuple[float, float, float]:
