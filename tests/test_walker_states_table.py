@@ -35,6 +35,10 @@ def test_rows_read_the_stored_run_files(tmp_path):
   assert list(returns) == ['ccem'] and list(returns['ccem']) == [3]
   row = walker_states_table.run_row('ccem', 3, returns['ccem'][3], metrics['ccem', 3])
   assert row == '| ccem | 3 | 400 | 600 | 800 | 1000 | 950 | 2.0 | 0.50 | 0.250 | 80k | 10000 |'
+  # A 50k run's row: 20k / 30k / 40k / 50k and the mean of 45k-50k, its last metrics row at 50k.
+  evals = {s: returns['ccem'][3][s] for s in range(5_000, 50_001, 5_000)} | {'wall': 5000.0}
+  row = walker_states_table.run_row('ccem', 3, evals, metrics['ccem', 3][:10], run_steps=50_000)
+  assert row == '| ccem | 3 | 200 | 300 | 400 | 500 | 475 | 2.0 | 0.50 | 0.250 | not by 50k | 5000 |'
 
 
 def test_load_reads_only_the_runs_of_the_given_length(tmp_path):

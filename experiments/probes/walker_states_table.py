@@ -128,14 +128,15 @@ def mean_from(evals, start, stop=None):
   return float(np.mean([evals[s] for s in steps]))
 
 
-def run_row(variant, seed, evals, metrics):
-  """One row: 40k / 60k / 80k / 100k, mean of 90k-100k, last period's metrics, first eval >= 800, wall."""
-  last = [m for m in metrics if m['env_step'] == 100_000][-1]
+def run_row(variant, seed, evals, metrics, run_steps=100_000):
+  """One row: returns at 40 / 60 / 80 / 100 % of `run_steps` ('-' where not evaluated), mean of the last 10 %,
+  last period's metrics, first eval >= 800, wall."""
+  last = [m for m in metrics if m['env_step'] == run_steps][-1]
   first = next((s for s in sorted(k for k in evals if k != 'wall') if evals[s] >= 800), None)
-  cells = [f'{evals[s]:.0f}' for s in (40_000, 60_000, 80_000, 100_000)]
-  cells += [f'{mean_from(evals, 90_000):.0f}', f'{last["latent_scale"]:.1f}',
+  cells = [f'{evals[s]:.0f}' if s in evals else '-' for s in (run_steps * k // 10 for k in (4, 6, 8, 10))]
+  cells += [f'{mean_from(evals, run_steps * 9 // 10):.0f}', f'{last["latent_scale"]:.1f}',
             f'{last["consistency_loss"]:.2f}', f'{last["planner_std"]:.3f}',
-            f'{first // 1000}k' if first else 'not by 100k', f'{evals["wall"]:.0f}']
+            f'{first // 1000}k' if first else f'not by {run_steps // 1000}k', f'{evals["wall"]:.0f}']
   return f'| {variant} | {seed} | ' + ' | '.join(cells) + ' |'
 
 
@@ -188,7 +189,8 @@ def main(argv):
   if _ROWS.value:
     print()
     for (variant, seed), rows in sorted(metrics.items()):
-      print(run_row(variant, seed, returns[variant][seed], rows))
+      if seed in returns.get(variant, {}):  # the seeds kept by --min_seed / --max_seed
+        print(run_row(variant, seed, returns[variant][seed], rows, _RUN_STEPS.value))
 
 
 if __name__ == '__main__':
