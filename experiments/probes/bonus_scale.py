@@ -22,13 +22,14 @@ from absl import app
 from absl import flags
 
 from ccem_jax.config import TASKS
+from ccem_jax.config import Config
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 _RESULTS = flags.DEFINE_string('results', os.path.join(ROOT, 'results'), 'Folder of results/<task>/<variant>/.')
 _VARIANT = flags.DEFINE_string('icm_variant', 'ccem', 'Variant folder to read (one that runs the ICM).')
 
 
-def bonus_scale(row: dict, task: str, decay: float = 1e-5) -> tuple[float, float, float]:
+def bonus_scale(row: dict, task: str, decay: float = Config.intrinsic_decay) -> tuple[float, float, float]:
   """(q, r_i / r_e ours, r_i / r_e with the authors' pair at most) of one logged metrics row of `task`."""
   spec = TASKS[task]
   env_step, mean = row['env_step'], row['intrinsic_reward_mean']
