@@ -54,3 +54,8 @@ echo "== nvidia-smi every 5 s" >> $OUT/q0.txt; cat /tmp/smi.csv >> $OUT/q0.txt
 cache_save $OUT/q0.txt  # for the next machine with this card
 python3 -c 'import jax; print("jax", jax.__version__, jax.devices())' >> $OUT/q0.txt 2>&1
 ls -la $OUT >> $OUT/q0.txt
+# Last, so the tool's output tail shows it above nothing else: each run the time limit stopped. Its checkpoint
+# lives on this machine only, so resume it with the same command in the next call, before the machine goes
+# (session 61 started the next run instead and lost a cheetah run at 90k: BUILD_NOTES.md "GPU, session 61").
+for ((w = 0; w < WORKERS; w++)); do grep -h "time limit: stopped" /tmp/queue_w$w.txt; done |
+  sed 's/^/UNFINISHED (resume with the same command on this machine): /' | tee -a $OUT/q0.txt
