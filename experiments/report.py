@@ -55,6 +55,21 @@ def cell(run: str) -> str:
   return f'{mean:.0f} ± {std:.0f}, {n} seeds{note}'
 
 
+# Our variant beside the paper's column it reproduces (the ablations have no number in the paper).
+PAPER_OF = {'ccem': 'CCEM', 'tdmpc': 'TD-MPC', 'ccem-dmc': 'CCEM'}
+
+
+def gap(run: str, paper_mean: float, paper_std: float) -> str:
+  """Our 100k mean minus the paper's, also in the paper's stds; "short" where it is more than one std below
+  (the shortfalls #6 asks to investigate). Runs that have not reached 100k are not compared."""
+  step, mean, _, n = ours_at(run)
+  if step != 100_000:
+    return f'not at 100k yet ({step // 1000}k)'
+  z = (mean - paper_mean) / paper_std
+  verdict = ': short by more than one std' if z < -1 else ''
+  return f'{mean - paper_mean:+.0f} ({z:+.1f} std), {n} seed{"s" if n > 1 else ""}{verdict}'
+
+
 def logged_at(run: str, step: int = 100_000) -> dict[str, list[float]]:
   """Each DIAGNOSTICS metric's values at `step`, one per seed that logged it, from the run's
   metrics_s<a>-<b>.jsonl files (`paper.py collect`)."""
@@ -110,6 +125,20 @@ def main(results: str = RESULTS):
     if runs:
       points = {f'paper {m} @100k': (100_000,) + paper[task, m] for m in ('CCEM', 'TD-MPC')}
       plot_runs(runs, os.path.join(results, f'{task}.png'), title=task, points=points)
+  gaps = []
+  for task in TASKS:
+    cells = []
+    for variant, method in PAPER_OF.items():
+      run = os.path.join(results, task, variant)
+      cells.append(gap(run, *paper[task, method]) if os.path.exists(os.path.join(run, 'eval.csv'))
+                   else 'not run')
+    if any(c != 'not run' for c in cells):
+      gaps.append(f'| {task} | ' + ' | '.join(cells) + ' |')
+  if gaps:
+    lines += ['', 'Ours minus the paper at 100k, and in the paper\'s stds (its std over 5 seeds; ours has the '
+              'seeds named, so with fewer seeds a gap is less certain):', '',
+              '| task | ' + ' | '.join(f'ours {v} - paper {m}' for v, m in PAPER_OF.items()) + ' |',
+              '|---|' + '---|' * len(PAPER_OF)] + gaps
   others = [(task, run) for task in TASKS for run in other_runs(task, results)]
   if others:
     lines += ['', 'Other runs (settings outside the paper\'s, named by `paper.py --label`; see RUNS.md):', '',

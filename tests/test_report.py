@@ -55,3 +55,17 @@ def test_logged_diagnostics_at_100k_give_the_range_over_the_seeds_that_logged_th
   table = (tmp_path / 'table2.md').read_text().splitlines()
   row = next(l for l in table if l.startswith('| cheetah-run | ccem |'))
   assert row == '| cheetah-run | ccem | 112 (1) | 3.84-8.72 (2) | - | 0.087-0.11 (2) | - | - |'
+
+
+def test_gap_to_the_paper_in_its_stds_flags_a_shortfall_of_more_than_one_std(tmp_path):
+  shutil.copy(os.path.join(report.RESULTS, 'paper_table2.csv'), tmp_path / 'paper_table2.csv')
+  # cartpole: paper CCEM 753 ± 60, TD-MPC 747 ± 78. Ours CCEM 650 (-103, -1.7 std); TD-MPC 700 (-47, -0.6 std).
+  _eval(str(tmp_path / 'cartpole-swingup' / 'ccem' / 'eval.csv'), [(100_000, 0, 700), (100_000, 1, 600)])
+  _eval(str(tmp_path / 'cartpole-swingup' / 'tdmpc' / 'eval.csv'), [(100_000, 0, 700)])
+  _eval(str(tmp_path / 'cheetah-run' / 'ccem' / 'eval.csv'), [(90_000, 0, 280)])  # stopped short of 100k
+  report.main(str(tmp_path))
+  table = (tmp_path / 'table2.md').read_text().splitlines()
+  assert ('| cartpole-swingup | -103 (-1.7 std), 2 seeds: short by more than one std | -47 (-0.6 std), 1 seed '
+          '| not run |') in table
+  assert '| cheetah-run | not at 100k yet (90k) | not run | not run |' in table
+  assert not any(l.startswith('| finger-spin | not run | not run | not run |') for l in table)
