@@ -46,6 +46,8 @@ VARIANTS = {  # file prefix -> the flags of experiments/train.py beside --preset
     'temp': '--set=temperature=0.0833 (0.5 / (H + 1); cheetah_states_temp_2026-12-23, _temp_confirm_2026-12-23)',
     'floor': '--set=min_std_end=0.08 (the planner std floor raised; cheetah_states_floor_2026-12-24)',
     'values_temp': '--planner=values --set=temperature=0.0833 (finger_states_stall_temp_2026-12-25)',
+    'authors': ('--set=intrinsic_norm=l2 --set=intrinsic_decay_clock=update_step (Eq. 3 as the authors\' code '
+                'has it; cheetah_states_authors_2026-12-25)'),
 }
 
 _DIR = flags.DEFINE_list('dir', [RESULTS], 'Folder(s) of the stored runs (comma-separated; a seed of a variant '
