@@ -1,6 +1,6 @@
-r"""Builds results/table2.md (ours at 100k env steps beside the paper's CCEM and TD-MPC columns, then what the
-learner logged at 100k: latent scale, losses, planner std, intrinsic reward) and one learning-curve PNG per
-task (ours vs the paper's 100k point).
+r"""Builds results/table2.md (ours at 100k env steps beside the paper's CCEM and TD-MPC columns, each gap to the
+paper in the paper's stds, then what the learner logged at 100k: latent scale, losses, planner std, intrinsic
+reward) and one learning-curve PNG per task (ours vs the paper's 100k point).
 
   python experiments/report.py            # reads results/<task>/<variant>/eval.csv
 
