@@ -2,8 +2,8 @@
 # The GPU measurements for one device command, in this order (a short DEADLINE drops the last): first the
 # default update and the update with the optimiser's groups raveled (--set=optimizer_layout=flat; session 42:
 # 17.63 against 19.91 ms, command buffers off), both with their per-op profile and timeline (profile_ops.py) and
-# command buffers off so that every kernel names its HLO op, on one card; then the update with and without
-# Eq. 11 (--set=contrastive=True/False, unprofiled; session 62); then 5 seeds in one process (#5's "5
+# command buffers off so that every kernel names its HLO op, on one card; then the updates of the
+# Non-Contrastive and Non-CCEM ablations (unprofiled; session 62); then 5 seeds in one process (#5's "5
 # seeds in one process": reacher-easy, MJX with physics=host as the queue runs, 2nd period of 5000 env steps;
 # never measured with the queue's physics, cut at 205 s in session 42), the dm_control backend end to end with 5
 # seeds (#4; cut by the deadline in sessions 40-42), the update with the space-to-depth stem
@@ -41,13 +41,14 @@ step update_profile 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --p
   --json_out=$OUT/update_profile.json
 step update_flat 120 $NOCB $B --parts=update --update_seeds=1 --repeats=5 --profile \
   --set=optimizer_layout=flat --json_out=$OUT/update_flat.json
-# The update with and without Eq. 11, timed alike (command buffers on, no profile): on one H200 in training the
-# Non-Contrastive update looked about 5 ms slower than Non-CCEM's with Eq. 11, an estimate from period times
-# (BUILD_NOTES.md "GPU, session 62"); on the CPU the two cost the same. STEPS="update_eq11 update_no_eq11".
-step update_eq11 100 $B --parts=update --update_seeds=1 --repeats=10 --set=contrastive=True \
-  --json_out=$OUT/update_eq11.json
-step update_no_eq11 100 $B --parts=update --update_seeds=1 --repeats=10 --set=contrastive=False \
-  --json_out=$OUT/update_no_eq11.json
+# The updates of the two ablations, timed alike (command buffers on, no profile): Non-Contrastive's (Eq. 9's
+# inverse model through all H+1 encodings with gradient, no Eq. 11) and Non-CCEM's (no r^i, so no Eq. 9; with
+# Eq. 11). From cheetah's period times on one H200 the first costs about 5 ms more, an estimate (BUILD_NOTES.md
+# "GPU, session 62"). STEPS="update_non_contrastive update_non_ccem".
+step update_non_contrastive 100 $B --parts=update --update_seeds=1 --repeats=10 --set=contrastive=False \
+  --json_out=$OUT/update_non_contrastive.json
+step update_non_ccem 100 $B --parts=update --update_seeds=1 --repeats=10 --set=planner=tdmpc \
+  --json_out=$OUT/update_non_ccem.json
 T="$B --parts=train --train_backends=mjx --tasks=reacher-easy --train_env_steps=10000 --set=seed_steps=250 \
   --set=physics=host"
 # 5 seeds: periods of 2000 env steps (500 agent steps; the later --train_env_steps overrides T's); 10000 did not finish in 400 s (session 44: compile and
