@@ -1,5 +1,5 @@
 r"""Builds results/table2.md (ours at 100k env steps beside the paper's CCEM and TD-MPC columns, each gap to the
-paper in the paper's stds, then what the learner logged at 100k: latent scale, losses, planner std, intrinsic
+paper in the paper's stds, our variants against each other (Welch's t-test), then what the learner logged at 100k: latent scale, losses, planner std, intrinsic
 reward) and one learning-curve PNG per task (ours vs the paper's 100k point).
 
   python experiments/report.py            # reads results/<task>/<variant>/eval.csv
@@ -68,6 +68,52 @@ def gap(run: str, paper_mean: float, paper_std: float) -> str:
   z = (mean - paper_mean) / paper_std
   verdict = ': short by more than one std' if z < -1 else ''
   return f'{mean - paper_mean:+.0f} ({z:+.1f} std), {n} seed{"s" if n > 1 else ""}{verdict}'
+
+
+def returns_at(run: str, step: int = 100_000) -> list[float]:
+  """Each seed's evaluation return (its mean over episodes) at `step`, in seed order."""
+  with open(os.path.join(run, 'eval.csv')) as f:
+    rows = [r for r in csv.DictReader(f) if int(r['env_step']) == step]
+  return [float(r['return']) for r in sorted(rows, key=lambda r: int(r['seed']))]
+
+
+def welch(a: list[float], b: list[float]) -> tuple[float, float, float]:
+  """Welch's t-test of mean(a) - mean(b): (t, degrees of freedom, two-sided p), sample stds (ddof 1).
+
+  p = I_{df / (df + t^2)}(df / 2, 1 / 2), the Student-t tail by the regularized incomplete beta function
+  (jax.scipy, in float64), so no scipy is needed; it matches scipy.stats.ttest_ind(equal_var=False)."""
+  import jax  # pylint: disable=import-outside-toplevel
+  from jax.scipy.special import betainc  # pylint: disable=import-outside-toplevel
+  a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+  va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+  t = (a.mean() - b.mean()) / np.sqrt(va + vb)
+  df = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
+  with jax.enable_x64(True):
+    p = float(betainc(df / 2, 0.5, df / (df + t ** 2)))
+  return float(t), float(df), p
+
+
+# Pairs of our variants compared at 100k (first minus second): CCEM against its baseline, its ablations and
+# the dm_control backend (whether the renderer changes the result), and each ablation against TD-MPC.
+COMPARISONS = (('ccem', 'tdmpc'), ('ccem', 'non_contrastive'), ('ccem', 'non_ccem'), ('ccem', 'ccem-dmc'),
+               ('non_contrastive', 'tdmpc'), ('non_ccem', 'tdmpc'))
+
+
+def comparison_rows(results: str = RESULTS) -> list[str]:
+  """One table row per COMPARISONS pair of a task where both variants have at least 2 seeds at 100k."""
+  rows = []
+  for task in TASKS:
+    for first, second in COMPARISONS:
+      runs = [os.path.join(results, task, v) for v in (first, second)]
+      if not all(os.path.exists(os.path.join(r, 'eval.csv')) for r in runs):
+        continue
+      a, b = map(returns_at, runs)
+      if min(len(a), len(b)) < 2:
+        continue
+      t, df, p = welch(a, b)
+      rows.append(f'| {task} | {first} - {second} | {np.mean(a) - np.mean(b):+.0f} | {len(a)}, {len(b)} | '
+                  f'{t:.2f} | {df:.1f} | {p:.3f} |')
+  return rows
 
 
 def logged_at(run: str, step: int = 100_000) -> dict[str, list[float]]:
@@ -139,6 +185,12 @@ def main(results: str = RESULTS):
               'seeds named, so with fewer seeds a gap is less certain):', '',
               '| task | ' + ' | '.join(f'ours {v} - paper {m}' for v, m in PAPER_OF.items()) + ' |',
               '|---|' + '---|' * len(PAPER_OF)] + gaps
+  compared = comparison_rows(results)
+  if compared:
+    lines += ['', 'Our variants against each other at 100k (Welch\'s t-test on the seeds\' returns, two-sided; '
+              'exploratory: the pairs were chosen after the runs and p is not corrected for their number):', '',
+              '| task | ours | difference of means | seeds | t | df | p |', '|---|---|---|---|---|---|---|']
+    lines += compared
   others = [(task, run) for task in TASKS for run in other_runs(task, results)]
   if others:
     lines += ['', 'Other runs (settings outside the paper\'s, named by `paper.py --label`; see RUNS.md):', '',

@@ -69,3 +69,23 @@ def test_gap_to_the_paper_in_its_stds_flags_a_shortfall_of_more_than_one_std(tmp
           '| not run |') in table
   assert '| cheetah-run | not at 100k yet (90k) | not run | not run |' in table
   assert not any(l.startswith('| finger-spin | not run | not run | not run |') for l in table)
+
+
+def test_welch_p_is_the_student_t_tail_with_welchs_degrees_of_freedom():
+  # Two seeds each with sample variance 1: t = (1 - 5) / sqrt(1/2 + 1/2) = -2 sqrt(2), df = 1 / (1/4 + 1/4) = 2,
+  # and for df = 2 the two-sided tail is 1 - |t| / sqrt(2 + t^2) = 1 - sqrt(8 / 10).
+  t, df, p = report.welch([0, 2], [4, 6])
+  assert abs(t + 8 ** 0.5) < 1e-12 and abs(df - 2) < 1e-12 and abs(p - (1 - 0.8 ** 0.5)) < 1e-12
+  assert report.welch([4, 6], [0, 2])[2] == p  # two-sided: the order of the arms does not change p
+
+
+def test_variants_are_compared_only_where_both_have_two_seeds_at_100k(tmp_path):
+  shutil.copy(os.path.join(report.RESULTS, 'paper_table2.csv'), tmp_path / 'paper_table2.csv')
+  _eval(str(tmp_path / 'cartpole-swingup' / 'ccem' / 'eval.csv'), [(100_000, 0, 0), (100_000, 1, 2)])
+  _eval(str(tmp_path / 'cartpole-swingup' / 'tdmpc' / 'eval.csv'), [(100_000, 1, 6), (100_000, 0, 4)])
+  # One seed at 100k (the other stopped at 90k): no comparison with it.
+  _eval(str(tmp_path / 'cartpole-swingup' / 'non_ccem' / 'eval.csv'), [(90_000, 1, 9), (100_000, 0, 5)])
+  report.main(str(tmp_path))
+  table = (tmp_path / 'table2.md').read_text().splitlines()
+  assert '| cartpole-swingup | ccem - tdmpc | -4 | 2, 2 | -2.83 | 2.0 | 0.106 |' in table
+  assert not any('non_ccem -' in l or '- non_ccem' in l for l in table)
