@@ -1,6 +1,7 @@
 r"""Builds results/table2.md (ours at 100k env steps beside the paper's CCEM and TD-MPC columns, each gap to the
-paper in the paper's stds, our variants against each other (Welch's t-test), then what the learner logged at 100k: latent scale, losses, planner std, intrinsic
-reward) and one learning-curve PNG per task (ours vs the paper's 100k point).
+paper in the paper's stds, our variants against each other by Welch's t-test, then what the learner logged at
+100k: latent scale, losses, planner std, intrinsic reward) and one learning-curve PNG per task (ours vs the
+paper's 100k point).
 
   python experiments/report.py            # reads results/<task>/<variant>/eval.csv
 
@@ -86,6 +87,8 @@ def welch(a: list[float], b: list[float]) -> tuple[float, float, float]:
   from jax.scipy.special import betainc  # pylint: disable=import-outside-toplevel
   a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
   va, vb = a.var(ddof=1) / len(a), b.var(ddof=1) / len(b)
+  if va + vb == 0:  # every seed of both arms alike: no spread to test against
+    return float('nan'), float('nan'), float('nan')
   t = (a.mean() - b.mean()) / np.sqrt(va + vb)
   df = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
   with jax.enable_x64(True):

@@ -89,3 +89,7 @@ def test_variants_are_compared_only_where_both_have_two_seeds_at_100k(tmp_path):
   table = (tmp_path / 'table2.md').read_text().splitlines()
   assert '| cartpole-swingup | ccem - tdmpc | -4 | 2, 2 | -2.83 | 2.0 | 0.106 |' in table
   assert not any('non_ccem -' in l or '- non_ccem' in l for l in table)
+
+
+def test_welch_without_any_spread_gives_nan_not_a_division_error():
+  assert all(x != x for x in report.welch([3, 3], [3, 3]))
