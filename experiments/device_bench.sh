@@ -3,7 +3,8 @@
 # default update and the update with the optimiser's groups raveled (--set=optimizer_layout=flat; session 42:
 # 17.63 against 19.91 ms, command buffers off), both with their per-op profile and timeline (profile_ops.py) and
 # command buffers off so that every kernel names its HLO op, on one card; then the updates of the
-# Non-Contrastive and Non-CCEM ablations (unprofiled; session 62); then 5 seeds in one process (#5's "5
+# Non-Contrastive and Non-CCEM ablations (unprofiled; session 62) and the default update alike, with and without
+# deterministic GPU ops (session 63); then 5 seeds in one process (#5's "5
 # seeds in one process": reacher-easy, MJX with physics=host as the queue runs, 2nd period of 5000 env steps;
 # never measured with the queue's physics, cut at 205 s in session 42), the dm_control backend end to end with 5
 # seeds (#4; cut by the deadline in sessions 40-42), the update with the space-to-depth stem
@@ -49,6 +50,12 @@ step update_non_contrastive 100 $B --parts=update --update_seeds=1 --repeats=10 
   --json_out=$OUT/update_non_contrastive.json
 step update_non_ccem 100 $B --parts=update --update_seeds=1 --repeats=10 --set=planner=tdmpc \
   --json_out=$OUT/update_non_ccem.json
+# The default update timed as the two above (command buffers on, unprofiled), then with XLA's deterministic GPU
+# ops, which should make a seed's GPU run repeat bit for bit: one seed gave two curves on two H200s from the same
+# compiled programs (BUILD_NOTES.md "GPU, session 63"). STEPS="update_default update_deterministic".
+step update_default 100 $B --parts=update --update_seeds=1 --repeats=10 --json_out=$OUT/update_default.json
+step update_deterministic 100 env XLA_FLAGS=--xla_gpu_deterministic_ops=true $B --parts=update --update_seeds=1 \
+  --repeats=10 --json_out=$OUT/update_deterministic.json
 T="$B --parts=train --train_backends=mjx --tasks=reacher-easy --train_env_steps=10000 --set=seed_steps=250 \
   --set=physics=host"
 # 5 seeds: periods of 2000 env steps (500 agent steps; the later --train_env_steps overrides T's); 10000 did not finish in 400 s (session 44: compile and
