@@ -3,7 +3,8 @@
 # (Eq. 10's score, no ICM bonus) or tdmpc_int (TD-MPC's score, Q on r_e + r_i); a pair runs side by side.
 arm=$1; s=$2; cd /work/main; W=scratch/parts_${arm}_s$s; D=results/bench/cheetah_states_parts_2026-12-25
 case $arm in values) extra=(--planner=values);; tdmpc_int) extra=(--planner=tdmpc --intrinsic);;
-  *) echo "invalid arm $arm: allowed values, tdmpc_int" >&2; exit 2;; esac
+  tdmpc) extra=(--planner=tdmpc);;  # added in session 64 (README)
+  *) echo "invalid arm $arm: allowed values, tdmpc_int, tdmpc" >&2; exit 2;; esac
 python3 experiments/train.py --preset=cpu_state --task=cheetah-run --env_steps=100000 "${extra[@]}" \
   --seed=$s --workdir=$W > $W.log 2>&1
 rc=$?
